@@ -1,0 +1,218 @@
+"""BlazePose (MediaPipe Pose, "full" landmark model) as an offline pose backend (DESIGN §7).
+
+Install (the optional extra, then the model file; nothing is downloaded at run time)::
+
+    pip install 'pedbench[pose]'                  # ai-edge-litert, the TFLite interpreter
+    pip install --no-deps mediapipe==0.10.14      # only for its bundled pose_landmark_full.tflite
+
+mediapipe cannot be part of the extra: its wheel declares ``opencv-contrib-python`` (which
+writes the same ``cv2`` files as pedbench's ``opencv-python-headless``, so installing or later
+removing either breaks ``cv2``), ``jax``/``jaxlib`` and ``sounddevice``, and the versions
+after 0.10.14 that still bundle the models (0.10.15-0.10.21) need numpy < 2 while 0.10.30+
+bundle none. With ``--no-deps`` only its files arrive; ``pip check`` then lists mediapipe's
+undeclared requirements, which is expected and harmless here.
+
+Runtime path. This module never imports mediapipe: it finds the model file through the
+installed distribution's metadata (:func:`importlib.metadata.distribution`) and runs it with
+the ``ai-edge-litert`` interpreter (XNNPACK on the CPU). mediapipe's own API would need its
+Python dependencies (protobuf < 5, absl, attrs, matplotlib) and would run its person
+detector first, which costs 40-50 ms a frame and misses people as small as ours; pedbench
+already knows where the person is, so only the landmark stage is run, directly on the crop.
+
+Input. A pedbench crop is the square of side 2 x the larger side of the person's 2D box,
+centred on the box (``benchmark/data/nuscenes/crops.py``), so the person fills about its
+middle half. The landmark model was trained on a region of interest 1.25 x the detector's
+body circle, centred on the hips, the body filling about 80 % of it. Each crop's centred
+square of side ``CENTRE`` x its side (:data:`CENTRE` = 0.575: 1.15 x the box's larger side)
+is resized bilinearly to the model's 256 x 256 RGB input, float in [0, 1] (mediapipe's
+``ImageToTensorCalculator`` range for this model), and the landmarks are mapped back to the
+whole crop's [0, 1] coordinates. The fraction was chosen on seven people of the shared test
+photographs (the six of ``tests/benchmark/test_pose_blazepose.py`` and a skier half hidden
+behind two others, ``000000541055.jpg`` box 272, 78, 332, 287), each with its box picked by
+hand plus 12 jittered boxes (centre +/-8 %, scale 0.9-1.4): 91 crops of 96 px, against the
+model's own output on full-resolution 256 x 256 cuts of the photographs (stable to 0.01-0.02
+of the box over three framings). Mean keypoint error, as a fraction of the box's larger
+side: whole crop 0.139, 0.75 -> 0.073, 0.65 -> 0.041, 0.6 -> 0.036, 0.575 -> 0.029, 0.55 ->
+0.030, 0.5 -> 0.033 (the body then touches the input's edges). The pose-presence flag failed
+on 14/91 whole crops and on 3-6/91 centre squares of 0.5-0.65, all of them of the
+half-hidden skier.
+
+Outputs used: ``Identity`` (1, 195) = 39 landmarks x (x, y, z, visibility, presence), x and
+y in input pixels, visibility and presence as logits; ``Identity_1`` (1, 1) the pose-presence
+score in [0, 1]; ``Identity_3`` (1, 64, 64, 39) landmark heatmap logits. As in mediapipe's
+``tensors_to_pose_landmarks_and_segmentation`` graph, x and y are refined from the heatmap
+(sigmoid-weighted mean in a 7 x 7 window around the landmark, used when the window's largest
+weight is at least 0.5; mean error 0.032 -> 0.029 above). BlazePose-33 is mapped to COCO-17 by
+:data:`COCO_FROM_BLAZEPOSE`.
+
+Scores. A row is a person when the pose-presence score is at least :data:`PRESENCE_THRESHOLD`
+= 0.5 (mediapipe's ``ThresholdingCalculator``); then each keypoint's score is the presence
+score x sigmoid(visibility) (visibility: the model's estimate that the landmark is in view and
+not occluded). Rows below the threshold, and rows with any non-finite model output, are all
+zeros. A keypoint placed outside the crop is clipped to its border with score 0.
+
+Speed: ~7.5-8.5 ms a crop on 2 threads when the machine is quiet (``perf/bench_pose.py``); the
+model's fixed 256 x 256 input dominates, so the crop size barely matters. Crops run through
+the interpreter in batches of up to :data:`BATCH`; results do not depend on the batch split or
+the thread count (checked bit-for-bit in the tests), so they are deterministic.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata as metadata
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from benchmark.errors import PedbenchError
+
+MODEL_FILE = "mediapipe/modules/pose_landmark/pose_landmark_full.tflite"
+INPUT_SIZE = 256
+CENTRE = 0.575
+PRESENCE_THRESHOLD = 0.5
+BATCH = 8
+HEATMAP_KERNEL = 7
+HEATMAP_MIN_CONFIDENCE = 0.5
+# COCO-17 order: nose, left/right eye, left/right ear, shoulders, elbows, wrists, hips, knees,
+# ankles (left before right), as BlazePose-33 indices.
+COCO_FROM_BLAZEPOSE = (0, 2, 5, 7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28)
+
+_INSTALL = "pip install 'pedbench[pose]' and pip install --no-deps mediapipe==0.10.14"
+
+
+class PoseBackendUnavailable(PedbenchError):
+    """A pose backend's optional packages or model file are not installed."""
+
+
+def _sigmoid(x: NDArray[np.float32]) -> NDArray[np.float32]:
+    return (0.5 + 0.5 * np.tanh(0.5 * x)).astype(np.float32)
+
+
+class BlazePose:
+    """MediaPipe BlazePose full landmark model on pedbench crops, mapped to COCO-17."""
+
+    name = "blazepose"
+
+    def __init__(self, threads: int = 2) -> None:
+        if threads < 1:
+            raise ValueError(f"threads must be at least 1, got {threads}")
+        try:
+            from ai_edge_litert.interpreter import Interpreter
+        except ImportError as error:
+            raise PoseBackendUnavailable(
+                f"the blazepose pose backend needs ai-edge-litert ({error}): {_INSTALL}"
+            ) from None
+        try:
+            mediapipe = metadata.distribution("mediapipe")
+        except metadata.PackageNotFoundError:
+            raise PoseBackendUnavailable(
+                f"the blazepose pose backend needs the model file bundled with mediapipe, "
+                f"which is not installed: {_INSTALL}"
+            ) from None
+        model = Path(str(mediapipe.locate_file(MODEL_FILE)))
+        if not model.is_file():
+            raise PoseBackendUnavailable(
+                f"the installed mediapipe {mediapipe.version} has no {MODEL_FILE} (versions "
+                f"from 0.10.30 bundle no models): {_INSTALL}"
+            )
+        data = model.read_bytes()
+        self._interpreter = Interpreter(model_content=data, num_threads=threads)
+        self._input = self._interpreter.get_input_details()[0]["index"]
+        outputs = {d["name"]: d for d in self._interpreter.get_output_details()}
+        expected = {"Identity": (1, 195), "Identity_1": (1, 1), "Identity_3": (1, 64, 64, 39)}
+        found = {name: tuple(outputs[name]["shape"]) for name in expected if name in outputs}
+        if found != expected or tuple(self._interpreter.get_input_details()[0]["shape"]) != (
+                1, INPUT_SIZE, INPUT_SIZE, 3):
+            raise PoseBackendUnavailable(
+                f"{model} is not the BlazePose full landmark model this backend reads "
+                f"(outputs {found}): {_INSTALL}"
+            )
+        self._landmarks, self._presence, self._heatmap = (
+            outputs[name]["index"] for name in expected)
+        self._batch = 0
+        self._version = (
+            f"mediapipe {mediapipe.version} pose_landmark_full "
+            f"sha256:{hashlib.sha256(data).hexdigest()[:12]}, "
+            f"ai-edge-litert {metadata.version('ai-edge-litert')}, centre {CENTRE}"
+        )
+
+    @property
+    def version(self) -> str:
+        """Model file, interpreter and input framing; recorded in dataset manifests."""
+        return self._version
+
+    def estimate(self, crops: NDArray[np.uint8]) -> NDArray[np.float32]:
+        """(n, 17, 3) COCO-17 keypoints of (n, S, S, 3) RGB uint8 crops: x and y in [0, 1]
+        crop coordinates, a score in [0, 1]; rows without a person are zeros."""
+        crops = np.asarray(crops)
+        if crops.ndim != 4 or crops.shape[1] != crops.shape[2] or crops.shape[3] != 3:
+            raise ValueError(f"crops must be (n, S, S, 3), got {crops.shape}")
+        if crops.dtype != np.uint8:
+            raise ValueError(f"crops must be uint8, got {crops.dtype}")
+        out = np.zeros((len(crops), len(COCO_FROM_BLAZEPOSE), 3), dtype=np.float32)
+        for start in range(0, len(crops), BATCH):
+            out[start:start + BATCH] = self._estimate_batch(crops[start:start + BATCH])
+        return out
+
+    def _estimate_batch(self, crops: NDArray[np.uint8]) -> NDArray[np.float32]:
+        n, side = len(crops), crops.shape[1]
+        if n != self._batch:
+            self._interpreter.resize_tensor_input(self._input, [n, INPUT_SIZE, INPUT_SIZE, 3])
+            self._interpreter.allocate_tensors()
+            self._batch = n
+        # Output pixel centre (u + 0.5) samples crop position margin + (u + 0.5) * step.
+        margin, step = side * (1 - CENTRE) / 2, side * CENTRE / INPUT_SIZE
+        warp = np.array([[step, 0, margin + step / 2 - 0.5],
+                         [0, step, margin + step / 2 - 0.5]], dtype=np.float64)
+        pixels = np.empty((n, INPUT_SIZE, INPUT_SIZE, 3), dtype=np.uint8)
+        for i in range(n):
+            cv2.warpAffine(crops[i], warp, (INPUT_SIZE, INPUT_SIZE), dst=pixels[i],
+                           flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        self._interpreter.set_tensor(self._input, pixels.astype(np.float32) * (1 / 255))
+        self._interpreter.invoke()
+        keep = list(COCO_FROM_BLAZEPOSE)
+        landmarks = self._interpreter.get_tensor(self._landmarks).reshape(n, 39, 5)[:, keep]
+        presence = self._interpreter.get_tensor(self._presence).reshape(n)
+        heatmap = self._interpreter.get_tensor(self._heatmap)[..., keep]
+
+        xy = _refine(landmarks[..., :2] / INPUT_SIZE, heatmap)
+        xy = (1 - CENTRE) / 2 + CENTRE * xy  # model input [0, 1] -> whole crop [0, 1]
+        score = presence[:, None] * _sigmoid(landmarks[..., 3])
+        inside = np.all((xy >= 0) & (xy <= 1), axis=-1)
+        score = np.where(inside, score, 0)
+        result = np.concatenate([np.clip(xy, 0, 1), score[..., None]], axis=-1)
+        finite = (np.isfinite(landmarks).all(axis=(1, 2)) & np.isfinite(presence)
+                  & np.isfinite(heatmap).all(axis=(1, 2, 3)))
+        person = finite & (presence >= PRESENCE_THRESHOLD)
+        return np.where(person[:, None, None], np.nan_to_num(result), 0).astype(np.float32)
+
+
+def _refine(xy: NDArray[np.float32], heatmap: NDArray[np.float32]) -> NDArray[np.float32]:
+    """mediapipe's RefineLandmarksFromHeatmapCalculator, vectorised: (n, k, 2) landmarks in
+    [0, 1] model input coordinates, (n, H, W, k) heatmap logits -> refined (n, k, 2)."""
+    n, height, width, k = heatmap.shape
+    half = (HEATMAP_KERNEL - 1) // 2
+    with np.errstate(invalid="ignore"):
+        col = np.trunc(np.nan_to_num(xy[..., 0]) * width)  # C++ int(): towards zero
+        row = np.trunc(np.nan_to_num(xy[..., 1]) * height)
+    inside = (col >= 0) & (col < width) & (row >= 0) & (row < height)
+    col = np.where(inside, col, 0).astype(np.int64)
+    row = np.where(inside, row, 0).astype(np.int64)
+    # -inf logits (weight 0) around the map: the window shrinks at the edges as in mediapipe.
+    padded = np.pad(heatmap, ((0, 0), (half, half), (half, half), (0, 0)),
+                    constant_values=-np.inf)
+    offsets = np.arange(HEATMAP_KERNEL)
+    rows = row[..., None, None] + offsets[:, None]  # (n, k, K, 1), padded coordinates
+    cols = col[..., None, None] + offsets[None, :]  # (n, k, 1, K)
+    weight = _sigmoid(padded[np.arange(n)[:, None, None, None], rows, cols,
+                             np.arange(k)[None, :, None, None]])  # (n, k, K, K)
+    total = weight.sum(axis=(2, 3))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        x = (weight * (cols - half)).sum(axis=(2, 3)) / total / width
+        y = (weight * (rows - half)).sum(axis=(2, 3)) / total / height
+    use = inside & (weight.max(axis=(2, 3)) >= HEATMAP_MIN_CONFIDENCE) & (total > 0)
+    return np.where(use[..., None], np.stack([x, y], axis=-1), xy).astype(np.float32)
