@@ -26,7 +26,7 @@ NDArrayI64 = NDArray[np.int64]
 NDArrayU8 = NDArray[np.uint8]
 
 #: Names a predictor may list in ``inputs``.
-INPUT_NAMES = frozenset({"positions", "crops", "keypoints"})
+INPUT_NAMES = frozenset({"positions", "crops", "keypoints", "views"})
 #: Most modes a forecast may have.
 MAX_MODES = 10
 #: Tolerance on the sum of each row of mode weights.
@@ -45,6 +45,10 @@ class History:
             ``"crops"``.
         keypoints: (B, H, 17, 3) COCO-17 keypoints: x, y in [0, 1] crop coordinates and a
             score, or None unless the predictor asks for ``"keypoints"``.
+        views: (B, H, 3) the camera that took each crop: its x, y in world metres and the
+            world bearing (radians, 0 = +x, counter-clockwise) of its ray through the crop
+            centre, or None unless the predictor asks for ``"views"``. A crop shows which way
+            a person faces in the image; with the view that becomes a world direction.
         instance_ids: (B,) dataset-wide prediction-instance ids.
     """
 
@@ -54,6 +58,7 @@ class History:
     crops: NDArrayU8 | None
     keypoints: NDArrayF32 | None
     instance_ids: NDArrayI64
+    views: NDArrayF64 | None = None
 
     @property
     def batch_size(self) -> int:

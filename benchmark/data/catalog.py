@@ -92,4 +92,4 @@ def _build_default(target: Path, *, progress: bool) -> Dataset:
     if not (dataroot / DEFAULT_CONFIG.version).is_dir():
         generate(dataroot, DEFAULT_CONFIG, workers=workers, progress=progress)
     return build(dataroot, DEFAULT_CONFIG.version, target, workers=workers,
-                 name=paths.DEFAULT_DATASET, progress=progress)
+                 name=paths.DEFAULT_DATASET, progress=progress, pose_backend="oracle")

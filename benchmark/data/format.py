@@ -7,12 +7,16 @@ A dataset is a folder::
     frames.parquet                one row per track step (at least ``track_id``)
     crops.npy                     uint8 (M, S, S, 3), read as a memory map (appearance data)
     keypoints.npy                 float32 (M, 17, 3), optional, row-aligned with crops
+    views.npy                     float64 (M, 3), optional, row-aligned with crops: camera x,
+                                  y (world m) and world bearing (rad) of the crop-centre ray
     splits/<split>/history.npy    float64 (N, H, 2) world metres, last row t0
     splits/<split>/future.npy     float64 (N, T, 2) world metres
     splits/<split>/crop_index.npy int64 (N, H) rows of crops.npy, -1 without crops
     splits/<split>/instance_id.npy int64 (N,) dataset-wide prediction-instance ids
     splits/<split>/track_id.npy   int64 (N,)
     splits/test/motion_changes.npy int64 sorted rows of the test split (DESIGN §2)
+    splits/test/<set>.npy         int64 sorted rows of any further evaluation set the
+                                  manifest's ``subsets`` declares (e.g. ``initiation``)
 
 The **fingerprint** is the SHA-256 of ``manifest.json``'s bytes. The manifest holds no
 creation time, so the same inputs and options always give the same fingerprint.
@@ -51,7 +55,10 @@ FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 CROPS = "crops.npy"
 KEYPOINTS = "keypoints.npy"
+VIEWS = "views.npy"
 SPLITS = ("train", "val", "test")
+#: The evaluation sets every dataset has, in table order; a dataset may declare more
+#: (:attr:`Dataset.evaluation_sets`), which follow these.
 EVALUATION_SETS = ("full", "motion_changes")
 NUM_KEYPOINTS = 17
 _SPLIT_ARRAYS = {
@@ -296,9 +303,15 @@ class DatasetWriter:
         horizons_s: Sequence[float],
         keypoints_backend: str | None = None,
         counts: Mapping[str, Any] | None = None,
+        subsets: Mapping[str, tuple[NDArrayI64, Mapping[str, Any]]] | None = None,
+        views: NDArrayF64 | None = None,
     ) -> Dataset:
         """Write the split arrays, the motion-changes subset and the manifest; move the folder
-        into place; return the opened dataset."""
+        into place; return the opened dataset.
+
+        ``subsets`` adds evaluation sets: name -> (rows of the test split, the definition
+        stored in the manifest); ``views`` is the (M, 3) views array, row-aligned with the
+        crops."""
         missing = [s for s in SPLITS if s not in self._splits]
         if missing:
             raise DatasetError(f"dataset {self.name!r}: splits not written: {', '.join(missing)}")
@@ -322,6 +335,20 @@ class DatasetWriter:
         )
         np.save(self.tmp_dir / "splits" / "test" / "motion_changes.npy", subset)
         all_counts["motion_changes"] = int(len(subset))
+        declared = {
+            "motion_changes": {
+                "split": "test",
+                "cv_ade_threshold_m": MOTION_CHANGE_THRESHOLD_M,
+                "seed": MOTION_CHANGE_SEED,
+                "changes": n_changes,
+            }
+        }
+        for set_name, (rows, definition) in sorted((subsets or {}).items()):
+            self._write_subset(set_name, rows, len(test.instance_id))
+            declared[set_name] = {"split": "test", **dict(definition)}
+            all_counts[set_name] = int(len(rows))
+        if views is not None:
+            self._write_views(views)
         all_counts["crops"] = self.num_crops
         all_counts.update(counts or {})
         self.seal_crops()
@@ -338,14 +365,7 @@ class DatasetWriter:
             "horizon_steps": horizon_steps,
             "crop_size": self.crop_size,
             "keypoints": None if self._keypoints is None else {"backend": keypoints_backend},
-            "subsets": {
-                "motion_changes": {
-                    "split": "test",
-                    "cv_ade_threshold_m": MOTION_CHANGE_THRESHOLD_M,
-                    "seed": MOTION_CHANGE_SEED,
-                    "changes": n_changes,
-                }
-            },
+            "subsets": declared,
             "counts": all_counts,
             "files": self._file_table(),
         }
@@ -353,6 +373,24 @@ class DatasetWriter:
         self._move_into_place()
         self._finished = True
         return open_dataset(self.out_dir)
+
+    def _write_subset(self, name: str, rows: NDArrayI64, n_test: int) -> None:
+        if name in EVALUATION_SETS or not name.isidentifier():
+            raise DatasetError(f"dataset {self.name!r}: evaluation set name {name!r} is taken "
+                               "or not a plain identifier")
+        rows = np.asarray(rows, dtype=np.int64)
+        if rows.ndim != 1 or (len(rows) and (rows.min() < 0 or rows.max() >= n_test
+                                             or (np.diff(rows) <= 0).any())):
+            raise DatasetError(f"dataset {self.name!r}: evaluation set {name!r} must be sorted, "
+                               f"distinct rows of the {n_test} test instances")
+        np.save(self.tmp_dir / "splits" / "test" / f"{name}.npy", rows)
+
+    def _write_views(self, views: NDArrayF64) -> None:
+        views = np.ascontiguousarray(views, dtype=np.float64)
+        if views.shape != (self.num_crops, 3) or not np.isfinite(views).all():
+            raise DatasetError(f"dataset {self.name!r}: views must be finite, of shape "
+                               f"({self.num_crops}, 3), got {views.shape}")
+        np.save(self.tmp_dir / VIEWS, views)
 
     def _check_split_shapes(self, split: str, a: SplitArrays, h: int, t: int) -> None:
         n = len(a.instance_id)
@@ -396,6 +434,44 @@ class DatasetWriter:
         os.replace(self.tmp_dir, self.out_dir)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
+
+
+def amend_dataset(dataset: Dataset, arrays: Mapping[str, np.ndarray],
+                  changes: Mapping[str, Any]) -> Dataset:
+    """A copy of ``dataset`` with some arrays added or replaced and manifest fields changed,
+    put in place of the original atomically (a new fingerprint; nothing is half-written).
+
+    The copy is a sibling folder of hard links to the unchanged files, so no large file is
+    copied; a failure before the final rename leaves the original untouched.
+
+    Args:
+        dataset: the dataset to amend.
+        arrays: file name relative to the dataset (e.g. ``keypoints.npy``) -> array to store.
+        changes: top-level manifest fields to set.
+    """
+    source = dataset.path
+    tmp = source.with_name(f".{source.name}.partial-{uuid.uuid4().hex}")
+    tmp.mkdir()
+    try:
+        manifest = json.loads((source / MANIFEST).read_text("utf-8"))
+        for rel in manifest["files"]:
+            if rel not in arrays:
+                (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
+                os.link(source / rel, tmp / rel)
+        for rel, array in arrays.items():
+            np.save(tmp / rel, np.ascontiguousarray(array))
+            manifest["files"][rel] = {"sha256": sha256_file(tmp / rel),
+                                      "bytes": (tmp / rel).stat().st_size}
+        manifest["files"] = dict(sorted(manifest["files"].items()))
+        manifest.update(changes)
+        write_json_atomic(tmp / MANIFEST, manifest)
+        old = source.with_name(f".{source.name}.old-{uuid.uuid4().hex}")
+        os.replace(source, old)
+        os.replace(tmp, source)
+        shutil.rmtree(old, ignore_errors=True)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return open_dataset(source)
 
 
 def step_times(
@@ -472,19 +548,22 @@ class Split:
 
     def history_batch(self, rows: NDArrayI64, inputs: frozenset[str]) -> History:
         """The History of the given rows, with crops/keypoints only when ``inputs`` asks."""
-        crops = keypoints = None
-        if "crops" in inputs or "keypoints" in inputs:
+        crops = keypoints = views = None
+        if inputs & {"crops", "keypoints", "views"}:
             index = self.crop_index[rows]
             if "crops" in inputs:
                 crops = self.dataset.crops_for(index)
             if "keypoints" in inputs:
                 keypoints = self.dataset.keypoints_for(index)
+            if "views" in inputs:
+                views = self.dataset.views_for(index)
         return History(
             positions=self.history[rows],
             timestamps=self.timestamps,
             future_timestamps=self.future_timestamps,
             crops=crops,
             keypoints=keypoints,
+            views=views,
             instance_ids=self.instance_ids[rows],
         )
 
@@ -590,13 +669,27 @@ class Dataset:
     def has_keypoints(self) -> bool:
         return self.manifest["keypoints"] is not None
 
+    @property
+    def has_views(self) -> bool:
+        return VIEWS in self.manifest["files"]
+
     def available_inputs(self) -> frozenset[str]:
         inputs = {"positions"}
         if self.has_crops:
             inputs.add("crops")
         if self.has_keypoints:
             inputs.add("keypoints")
+        if self.has_views:
+            inputs.add("views")
         return frozenset(inputs)
+
+    @property
+    def evaluation_sets(self) -> tuple[str, ...]:
+        """Every evaluation set of the dataset in table order: ``full``, ``motion_changes``,
+        then those the manifest's ``subsets`` adds, by name."""
+        declared = self.manifest.get("subsets") or {}
+        extra = sorted(name for name in declared if name not in EVALUATION_SETS)
+        return (*EVALUATION_SETS, *extra)
 
     # --- arrays -----------------------------------------------------------------------
     def _load(self, rel: str, mmap: bool = False) -> np.ndarray:
@@ -621,14 +714,15 @@ class Dataset:
         """Rows of the test split in evaluation set ``name`` (None: all of them)."""
         if name == "full":
             return None
-        if name == "motion_changes":
-            return self._load("splits/test/motion_changes.npy")
+        if name in self.evaluation_sets:
+            return self._load(f"splits/test/{name}.npy")
         raise DatasetError(
-            f"unknown evaluation set {name!r}; expected one of {', '.join(EVALUATION_SETS)}"
+            f"dataset {self.name!r} has no evaluation set {name!r}; it has "
+            f"{', '.join(self.evaluation_sets)}"
         )
 
     def evaluation_set(self, name: str) -> Split:
-        """``full`` (the test split) or ``motion_changes`` (its subset)."""
+        """``full`` (the test split) or one of its subsets."""
         rows = self.evaluation_rows(name)
         test = self.split("test")
         return test if rows is None else test.subset(rows)
@@ -657,6 +751,18 @@ class Dataset:
     def keypoints_for(self, index: NDArrayI64) -> np.ndarray:
         flat = np.take(self.keypoints, index.reshape(-1), axis=0)
         return flat.reshape(*index.shape, *flat.shape[1:])
+
+    @cached_property
+    def views(self) -> np.ndarray:
+        """(M, 3) float64: camera x, y (world m) and world bearing (rad) of each crop."""
+        if not self.has_views:
+            raise DatasetError(f"dataset {self.name!r} has no views.npy; rebuild it with this "
+                               "pedbench (pedbench build nuscenes ...)")
+        return self._load(VIEWS)
+
+    def views_for(self, index: NDArrayI64) -> np.ndarray:
+        """Views of an (B, H) index array, as a (B, H, 3) array."""
+        return self.views[index]
 
     def table(self, name: str) -> pd.DataFrame:
         path = self.path / f"{name}.parquet"

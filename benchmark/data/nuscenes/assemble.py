@@ -22,8 +22,18 @@ import pandas as pd
 
 from benchmark.data.format import CROPS, SPLITS, Dataset, DatasetWriter, SplitArrays
 from benchmark.data.nuscenes.cropfile import CropFile
-from benchmark.data.nuscenes.scene import SUMMARY
+from benchmark.data.nuscenes.scene import SUMMARY, VIEWS
 from benchmark.data.nuscenes.splits import divide_instances
+
+#: Manifest definition of the ``initiation`` evaluation set (DESIGN §2).
+INITIATION_DEFINITION = {
+    "definition": "test instances whose t0 lies in [cue, onset) of a motion initiation "
+                  "(pedbench_behaviour.json of the synthetic dataroot)",
+    "source": "pedbench_behaviour.json",
+}
+
+#: instance token -> (n, 2) true (cue, onset) timestamps of its motion initiations, us.
+Initiations = Mapping[str, np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -91,20 +101,27 @@ def _split_sizes(scenes: Sequence[FinishedScene], split_of: Mapping[str, str]) -
 def assemble(scenes: Sequence[FinishedScene], crops: CropFile, out: Path, *, name: str,
              seed: int, history_steps: int, future_steps: int, horizons_s: Sequence[float],
              rate_hz: float, source: Mapping[str, Any], builder: Mapping[str, Any],
-             counts: Mapping[str, Any]) -> Dataset:
+             counts: Mapping[str, Any], initiations: Initiations | None = None) -> Dataset:
     """Write the dataset at ``out`` from the finished scenes (any order; sorted here) and the
     finished crops file, which is moved into the dataset; a failure leaves no partial
-    dataset."""
+    dataset. With ``initiations`` (behaviour truth, synthetic dataroots only) the dataset
+    gets the ``initiation`` evaluation set."""
     scenes = sorted(scenes, key=lambda s: (s.name, s.folder.name))
     first_rows = _first_crop_rows(scenes)
     with DatasetWriter(out, name=name, crop_size=crops.crop_size) as writer:
         # Hashed in the background while the tables and splits are written.
         writer.adopt_crops(crops.path, int(first_rows[-1]))
         try:
-            _write_scenes(writer, scenes, first_rows[:-1], seed, history_steps, future_steps)
+            in_window = _write_scenes(writer, scenes, first_rows[:-1], seed, history_steps,
+                                      future_steps, initiations)
+            subsets = None if initiations is None else {
+                "initiation": (in_window, INITIATION_DEFINITION)}
+            views = np.concatenate([np.load(s.folder / VIEWS) for s in scenes]) if scenes \
+                else np.zeros((0, 3))
             return writer.finish(source=source, builder=builder, rate_hz=rate_hz,
                                  history_steps=history_steps, future_steps=future_steps,
-                                 horizons_s=horizons_s, counts=counts)
+                                 horizons_s=horizons_s, counts=counts, subsets=subsets,
+                                 views=views)
         except BaseException:
             # Give the crops back to the work folder, so a resumed build redoes no scene.
             if (writer.tmp_dir / CROPS).is_file():
@@ -114,15 +131,18 @@ def assemble(scenes: Sequence[FinishedScene], crops: CropFile, out: Path, *, nam
 
 def _write_scenes(writer: DatasetWriter, scenes: Sequence[FinishedScene],
                   first_rows: np.ndarray, seed: int, history_steps: int,
-                  future_steps: int) -> None:
-    """The tables and split arrays of all scenes, with dataset-wide ids."""
+                  future_steps: int, initiations: Initiations | None) -> np.ndarray:
+    """The tables and split arrays of all scenes, with dataset-wide ids; returns the test
+    rows whose t0 lies in an initiation's cue window (empty without ``initiations``)."""
     split_of = instance_splits(scenes, seed)
     filler = _SplitFiller(_split_sizes(scenes, split_of), history_steps, future_steps)
-    tracks_all, frames_all = [], []
+    tracks_all, frames_all, in_window = [], [], []
     next_track = next_instance = 0
     for scene, first_row in zip(scenes, first_rows, strict=True):
-        tracks, frames, n = _add_scene(scene, int(first_row), split_of, filler,
-                                       next_track, next_instance)
+        first_test = filler.filled["test"]
+        tracks, frames, n, cue_rows = _add_scene(scene, int(first_row), split_of, filler,
+                                                 next_track, next_instance, initiations or {})
+        in_window.append(first_test + cue_rows)
         tracks_all.append(tracks)
         frames_all.append(frames)
         next_track += len(tracks)
@@ -131,6 +151,24 @@ def _write_scenes(writer: DatasetWriter, scenes: Sequence[FinishedScene],
     writer.write_table("frames", pd.concat(frames_all, ignore_index=True))
     for split in SPLITS:
         writer.write_split(split, filler.result(split))
+    return np.concatenate(in_window).astype(np.int64) if in_window else np.zeros(0, np.int64)
+
+
+def in_cue_window(tokens: np.ndarray, t0_us: np.ndarray, initiations: Initiations) -> np.ndarray:
+    """(N,) whether each instance's t0 lies in [cue, onset) of one of its pedestrian's
+    motion initiations.
+
+    Args:
+        tokens: (N,) instance token of each prediction instance.
+        t0_us: (N,) its t0, microseconds.
+        initiations: instance token -> (n, 2) (cue, onset) timestamps, microseconds.
+    """
+    inside = np.zeros(len(tokens), dtype=bool)
+    for i, (token, t0) in enumerate(zip(tokens, t0_us, strict=True)):
+        windows = initiations.get(token)
+        if windows is not None and len(windows):
+            inside[i] = bool(((windows[:, 0] <= t0) & (t0 < windows[:, 1])).any())
+    return inside
 
 
 def _first_crop_rows(scenes: Sequence[FinishedScene]) -> np.ndarray:
@@ -145,10 +183,11 @@ def _first_crop_rows(scenes: Sequence[FinishedScene]) -> np.ndarray:
 
 
 def _add_scene(scene: FinishedScene, first_row: int, split_of: Mapping[str, str],
-               filler: _SplitFiller, next_track: int,
-               next_instance: int) -> tuple[pd.DataFrame, pd.DataFrame, int]:
+               filler: _SplitFiller, next_track: int, next_instance: int,
+               initiations: Initiations) -> tuple[pd.DataFrame, pd.DataFrame, int, np.ndarray]:
     """One scene's tracks and frames with dataset-wide ids, its instances added to
-    ``filler``; returns the two tables and the scene's instance count."""
+    ``filler``; returns the two tables, the scene's instance count and which of its test
+    instances (rows counted from its first one) are in a cue window."""
     tracks = pd.read_parquet(scene.folder / "tracks.parquet")
     frames = pd.read_parquet(scene.folder / "frames.parquet")
     with np.load(scene.folder / "instances.npz") as npz:
@@ -157,6 +196,9 @@ def _add_scene(scene: FinishedScene, first_row: int, split_of: Mapping[str, str]
     track_id = next_track + tracks["track"].to_numpy(np.int64)
     instance_id = next_instance + np.arange(len(inst["track"]), dtype=np.int64)
     split = track_split[inst["track"]] if len(inst["track"]) else np.zeros(0, object)
+    test = np.flatnonzero(split == "test")
+    tokens = tracks["instance_token"].to_numpy(object)[inst["track"][test]]
+    cue_rows = np.flatnonzero(in_cue_window(tokens, inst["t0_timestamp_us"][test], initiations))
     for name in SPLITS:
         rows = np.flatnonzero(split == name)
         if len(rows):
@@ -164,7 +206,7 @@ def _add_scene(scene: FinishedScene, first_row: int, split_of: Mapping[str, str]
                        crop_index=first_row + inst["crop"][rows],
                        instance_id=instance_id[rows], track_id=track_id[inst["track"][rows]])
     return (_tracks(tracks, track_id, scene.name, track_split),
-            _frames(frames, next_track, first_row), len(instance_id))
+            _frames(frames, next_track, first_row), len(instance_id), cue_rows)
 
 
 def _tracks(tracks: pd.DataFrame, track_id: np.ndarray, scene_name: str,

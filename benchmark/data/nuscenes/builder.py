@@ -33,6 +33,8 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from benchmark.data.format import CROPS, Dataset, write_json_atomic
 from benchmark.data.nuscenes.assemble import FinishedScene, assemble
 from benchmark.data.nuscenes.cropfile import CropFile
@@ -56,10 +58,7 @@ HISTORY_STEPS = 10
 FUTURE_STEPS = 30
 HORIZONS_S = (1.0, 2.0, 3.0)
 #: Bumped whenever a scene's output changes meaning, so old work folders are not reused.
-SCENE_OUTPUT_VERSION = 3
-#: Pose backends that fill ``keypoints.npy`` at build time; none ships yet (the synthetic
-#: world's ``oracle`` backend is a later issue), so asking for one is an error.
-POSE_BACKENDS: dict[str, Any] = {}
+SCENE_OUTPUT_VERSION = 4
 _SUM_COUNTS = ("pedestrians", "tracks", "kept_views", "images_decoded", "images_missing",
                "images_truncated", "images_unreadable")
 
@@ -92,11 +91,15 @@ def build(
         seed: seed of the train/val division.
         name: dataset name in the manifest (default: the folder name of ``out``).
         progress: show a progress bar.
-        pose_backend: a pose estimator filling keypoints (none available yet).
+        pose_backend: a pose backend (:data:`benchmark.pose.BACKENDS`) that fills
+            ``keypoints.npy`` once the dataset is assembled (see
+            :func:`benchmark.data.keypoints.add_keypoints`).
         **thresholds: view thresholds, see :class:`ViewThresholds`.
     """
     dataroot, out = Path(dataroot), Path(out)
-    settings = _settings(anchor, stride, crop_size, workers, thresholds, pose_backend)
+    settings = _settings(anchor, stride, crop_size, workers, thresholds)
+    if pose_backend is not None:
+        _check_pose(pose_backend, dataroot, version)
     with _worker_pool(workers) as pool:
         tables = NuScenesTables.load(dataroot, version)
         scenes, skipped = _scenes_with_a_split(tables)
@@ -116,9 +119,28 @@ def build(
     dataset = assemble(finished, crops, out, name=name or out.name, seed=seed,
                        history_steps=HISTORY_STEPS, future_steps=FUTURE_STEPS,
                        horizons_s=HORIZONS_S, rate_hz=1e6 / GRID_STEP_US, source=source,
-                       builder=builder, counts=_counts(finished, skipped))
+                       builder=builder, counts=_counts(finished, skipped),
+                       initiations=_initiations(tables))
     shutil.rmtree(work, ignore_errors=True)
+    if pose_backend is not None:
+        from benchmark.data.keypoints import add_keypoints
+
+        dataset = add_keypoints(dataset, pose_backend, dataroot=dataroot, progress=progress)
     return dataset
+
+
+def _check_pose(backend: str, dataroot: Path, version: str) -> None:
+    """Refuse a pose backend that cannot run here before any work starts."""
+    from benchmark.pose import PoseError, check_backend
+
+    check_backend(backend)
+    if backend == "oracle" and not (dataroot / version / "synthetic_config.json").is_file():
+        raise PoseError(f"{dataroot / version} is not a synthetic dataroot, so it has no true "
+                        "joints for the oracle pose backend; use --pose blazepose")
+    if backend == "blazepose":
+        from benchmark.pose.blazepose import BlazePose
+
+        BlazePose()  # raises with the install command when the extra is missing
 
 
 def _scenes_with_a_split(tables: NuScenesTables) -> tuple[dict[str, tuple[str, str]], list[str]]:
@@ -143,16 +165,13 @@ def _scenes_with_a_split(tables: NuScenesTables) -> tuple[dict[str, tuple[str, s
 
 
 def _settings(anchor: str, stride: int, crop_size: int, workers: int,
-              thresholds: dict[str, float], pose_backend: str | None) -> SceneSettings:
+              thresholds: dict[str, float]) -> SceneSettings:
     if anchor not in ANCHORS:
         raise DatasetError(f"unknown anchor {anchor!r}; expected one of {', '.join(ANCHORS)}")
     for label, value, low in (("stride", stride, 1), ("crop size", crop_size, 8),
                               ("workers", workers, 1)):
         if int(value) != value or value < low:
             raise DatasetError(f"{label} must be an integer >= {low}, got {value!r}")
-    if pose_backend is not None and pose_backend not in POSE_BACKENDS:
-        raise DatasetError(f"pose backend {pose_backend!r} is not available; available: "
-                           f"{', '.join(sorted(POSE_BACKENDS)) or 'none yet'}")
     return SceneSettings(anchor=anchor, stride=int(stride), crop_size=int(crop_size),
                          history_steps=HISTORY_STEPS, future_steps=FUTURE_STEPS,
                          thresholds=ViewThresholds.from_options(thresholds))
@@ -168,6 +187,24 @@ def _source(tables: NuScenesTables) -> dict[str, Any]:
         except json.JSONDecodeError as exc:
             raise DatasetError(f"{config}: not valid JSON ({exc})") from None
     return source
+
+
+def _initiations(tables: NuScenesTables) -> dict[str, np.ndarray] | None:
+    """instance token -> (n, 2) true (cue, onset) timestamps of its motion initiations, us,
+    from a synthetic dataroot's behaviour table; None for any other dataroot (real data has
+    no behaviour truth, so no ``initiation`` set)."""
+    from benchmark.data.synthetic.extras import read_behaviours
+
+    if not (tables.dataroot / tables.version / "synthetic_config.json").is_file():
+        return None
+    out = {}
+    for token, row in read_behaviours(tables.dataroot, tables.version).items():
+        pairs = row.get("initiations")
+        if pairs is None:  # a dataroot of the first generator: one initiation at most
+            pairs = [] if row.get("cue_timestamp") is None else [row]
+        out[token] = np.array([[p["cue_timestamp"], p["onset_timestamp"]] for p in pairs],
+                              dtype=np.int64).reshape(-1, 2)
+    return out
 
 
 def _builder_options(s: SceneSettings, seed: int) -> dict[str, Any]:

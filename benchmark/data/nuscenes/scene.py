@@ -3,8 +3,9 @@ need; no image is read), then cut (each needed image decoded once, its crops wri
 their rows of the build's crops file, and the scene's tables written to a folder).
 
 The folder (written under a temporary name and renamed when complete, after every crop
-row is written) holds ``frames.parquet``, ``tracks.parquet``, ``instances.npz`` and
-``summary.json``; the builder assembles the dataset from these. Crop rows are local to the
+row is written) holds ``frames.parquet``, ``tracks.parquet``, ``instances.npz``,
+``views.npy`` (the camera behind each crop row) and ``summary.json``; the builder assembles
+the dataset from these. Crop rows are local to the
 scene (row ``r`` is row ``first + r`` of the crops file, ``first`` in the summary). The row
 count comes from the plan; when an image turns out unusable its rows are left zero and the
 instances that needed it are dropped, so those rows, and the crops of other views only those
@@ -36,10 +37,11 @@ from benchmark.data.nuscenes.crops import (
 from benchmark.data.nuscenes.inputs import SceneInput
 from benchmark.data.nuscenes.interpolate import anchored_grid, full_grid, keyframe_anchors
 from benchmark.data.nuscenes.plan import Plan, plan_tracks
-from benchmark.data.nuscenes.views import ViewThresholds, camera_views
+from benchmark.data.nuscenes.views import ViewThresholds, camera_views, crop_views
 
 ANCHORS = ("all", "keyframe")
 SUMMARY = "summary.json"
+VIEWS = "views.npy"
 
 
 @dataclass(frozen=True)
@@ -179,6 +181,7 @@ def cut_scene(scene: SceneInput, planned: ScenePlan, settings: SceneSettings, cr
     tmp.mkdir(parents=True)
     try:
         summary = _write_outputs(scene, windows, cand, plan, crop_of_row, settings, tmp)
+        np.save(tmp / VIEWS, _views(scene, planned))
         summary["counts"]["images_decoded"] = decoded
         summary["counts"].update({f"images_{p}": problems[p] for p in IMAGE_PROBLEMS})
         summary["crop_rows"] = {"first": first_row, "count": planned.crop_rows}
@@ -192,6 +195,18 @@ def cut_scene(scene: SceneInput, planned: ScenePlan, settings: SceneSettings, cr
 
 
 _BAD_IMAGE = -2
+
+
+def _views(scene: SceneInput, planned: ScenePlan) -> np.ndarray:
+    """(M, 3) the camera behind each of the scene's crop rows (see :func:`crop_views`)."""
+    order, cand = planned.crop_order, planned.candidates
+    views = np.zeros((len(order), 3))
+    windows = crop_windows(cand.box[order])
+    for c, stream in enumerate(scene.cameras):
+        rows = np.flatnonzero(cand.camera[order] == c)
+        if len(rows):
+            views[rows] = crop_views(stream, cand.image[order[rows]], windows[rows])
+    return views
 
 
 def _cut_crops(scene: SceneInput, cand: _Candidates, order: np.ndarray, size: int,

@@ -34,6 +34,7 @@ from benchmark.data.nuscenes.geometry import (
     box_corners,
     inside_fraction,
     project_box_corners,
+    quaternion_to_matrix,
     visible_boxes,
 )
 from benchmark.data.nuscenes.interpolate import KeyframeSet
@@ -200,3 +201,28 @@ def camera_views(
                                             heights[crossing])
     kept[rows] = ok & ~np.isnan(visible[rows, 0])
     return Views(image, kept, box, visible)
+
+
+def crop_views(stream: CameraStream, image: NDArrayI64, windows: NDArrayI64) -> NDArrayF64:
+    """(N, 3) the camera behind each crop: its x, y in global metres and the global bearing
+    (radians, 0 = +x, counter-clockwise) of its ray through the crop centre.
+
+    The same ego pose and calibration that project the box are used (those of the image).
+    Pixel ``j`` is centred at coordinate ``j`` (the projection's convention), so the centre
+    of a crop covering pixels ``left .. left + side - 1`` is at ``left + (side - 1) / 2``.
+
+    Args:
+        stream: the camera's images.
+        image: (N,) image index of each crop in the stream.
+        windows: (N, 3) integer crop windows (left, top, side), pixels.
+    """
+    image = np.asarray(image, dtype=np.int64)
+    centre = windows[:, :2] + (windows[:, 2:3] - 1) / 2.0
+    pixel = np.concatenate([centre, np.ones((len(image), 1))], axis=1)
+    ray_camera = np.linalg.solve(stream.intrinsics[image], pixel[..., None])[..., 0]
+    camera_to_ego = quaternion_to_matrix(stream.camera_rotation[image])
+    ego_to_global = quaternion_to_matrix(stream.ego_rotation[image])
+    ray = (ego_to_global @ (camera_to_ego @ ray_camera[..., None]))[..., 0]
+    position = (ego_to_global @ stream.camera_translation[image][..., None])[..., 0] \
+        + stream.ego_translation[image]
+    return np.stack([position[:, 0], position[:, 1], np.arctan2(ray[:, 1], ray[:, 0])], axis=1)

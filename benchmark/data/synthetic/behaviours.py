@@ -52,6 +52,7 @@ class Plan:
     lift: NDArrayF | None = None
     shift: NDArrayF | None = None
     phase0: float = 0.0
+    initiations: tuple[tuple[float, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -269,7 +270,45 @@ def _plan_initiation(ctx: SceneContext, rng: np.random.Generator, child: bool) -
         heading = np.full_like(g, s.heading)
     lean, lift, shift = _initiation_cue(g, t_cue, onset)
     return Plan("initiation", speed, heading, s.anchor, t_cue, events, lean, lift, shift,
-                phase0=np.pi / 2)
+                phase0=np.pi / 2, initiations=((t_cue, onset),))
+
+
+STOP_AND_GO_MAX_STARTS = 5
+
+
+def _plan_stop_and_go(ctx: SceneContext, rng: np.random.Generator, child: bool) -> Plan | None:
+    """Walk along the sidewalk, slow to a halt, wait, show the body cue and set off again;
+    repeated while the scene lasts (at most ``STOP_AND_GO_MAX_STARTS`` starts).
+
+    The speed is 1 - Σ_k [smoothstep((t - stop_k) / slow_k) - smoothstep((t - onset_k) /
+    accel_k)] times the walking speed: each bump is exactly 0 outside [stop_k, onset_k +
+    accel_k] and exactly 1 from the halt to the onset, so the track is still from every halt
+    to its onset, and every onset is on a grid point."""
+    s = _start(ctx, rng, child)
+    if s is None:
+        return None
+    g, lead = ctx.grid, ctx.config.cue_lead_s
+    stopped = np.zeros_like(g)
+    initiations: list[tuple[float, float]] = []
+    # The first onset is near the anchor time; the first stop comes before it.
+    onset = float(g[np.argmin(np.abs(g - (s.time + lead)))])
+    slow = rng.uniform(0.8, 1.4)
+    stop = onset - lead - rng.uniform(0.3, 1.5) - slow
+    while len(initiations) < STOP_AND_GO_MAX_STARTS and onset < g[-1]:
+        accel = rng.uniform(0.8, 1.4)
+        stopped += smoothstep((g - stop) / slow) - smoothstep((g - onset) / accel)
+        initiations.append((onset - lead, onset))
+        stop = onset + accel + rng.uniform(1.0, 2.5)  # walk, then the next stop
+        slow = rng.uniform(0.8, 1.4)
+        onset = float(g[np.argmin(np.abs(g - (stop + slow + lead + rng.uniform(0.3, 1.5))))])
+    speed = s.speed * (1.0 - stopped)
+    heading = s.heading + 0.03 * np.sin(2 * np.pi * g / rng.uniform(5, 12) + rng.uniform(0, 6.3))
+    cues = [_initiation_cue(g, cue, start) for cue, start in initiations]
+    lean, lift, shift = (np.sum(channel, axis=0) for channel in zip(*cues, strict=True))
+    first_cue, first_onset = initiations[0]
+    return Plan("stop_and_go", speed, heading, s.anchor, s.time,
+                {"cue": first_cue, "onset": first_onset}, lean, lift, shift,
+                phase0=np.pi / 2, initiations=tuple(initiations))
 
 
 PLANNERS = {
@@ -279,4 +318,5 @@ PLANNERS = {
     "stopping": _plan_stopping,
     "crossing": _plan_crossing,
     "initiation": _plan_initiation,
+    "stop_and_go": _plan_stop_and_go,
 }

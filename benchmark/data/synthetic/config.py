@@ -10,8 +10,9 @@ from typing import Any
 from benchmark.data.synthetic.names import official_scene_names
 from benchmark.errors import PedbenchError
 
-BEHAVIOURS = ("standing", "walking", "turning", "stopping", "crossing", "initiation")
-GENERATOR_VERSION = 1
+BEHAVIOURS = ("standing", "walking", "turning", "stopping", "crossing", "initiation",
+              "stop_and_go")
+GENERATOR_VERSION = 2
 
 
 class SynthConfigError(PedbenchError):
@@ -38,15 +39,16 @@ class SynthConfig:
     smoothing_s: float = 0.0
     cue_lead_s: float = 0.5
     position_noise_m: float = 0.03
-    pedestrians_per_scene: int = 24
+    pedestrians_per_scene: int = 40
     child_fraction: float = 0.1
     behaviour_weights: tuple[tuple[str, float], ...] = (
-        ("standing", 0.12),
-        ("walking", 0.22),
-        ("turning", 0.12),
-        ("stopping", 0.14),
-        ("crossing", 0.15),
-        ("initiation", 0.25),
+        ("standing", 0.06),
+        ("walking", 0.10),
+        ("turning", 0.07),
+        ("stopping", 0.06),
+        ("crossing", 0.09),
+        ("initiation", 0.20),
+        ("stop_and_go", 0.42),
     )
     annotation_range_m: float = 40.0
     render_range_m: float = 70.0

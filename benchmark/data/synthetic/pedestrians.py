@@ -56,7 +56,8 @@ class Pedestrian:
     """One pedestrian's true motion on the grid ``t0 + GRID_DT_S * k``.
 
     ``events`` maps event names to true times, seconds: ``cue`` (initiation body cue starts),
-    ``onset`` (centre of mass starts to move), ``turn``, ``stop``, ``halt``, ``cross``.
+    ``onset`` (centre of mass starts to move), ``turn``, ``stop``, ``halt``, ``cross``;
+    ``initiations`` every (cue, onset) pair, seconds (the first is ``cue``/``onset``).
     """
 
     index: int
@@ -75,6 +76,7 @@ class Pedestrian:
     sway_period_s: float
     sway_phase: float
     events: dict[str, float] = field(default_factory=dict)
+    initiations: tuple[tuple[float, float], ...] = ()
 
     @property
     def grid(self) -> NDArrayF:
@@ -175,8 +177,10 @@ def _pedestrian(index: int, plan: Plan, track: NDArrayF, grid: NDArrayF, height:
     stride = height * (0.35 + 0.35 * plan.speed)  # metres per gait cycle
     cycles = np.concatenate([[0.0], np.cumsum(0.5 * (plan.speed[1:] + plan.speed[:-1])
                                                / stride[1:] * GRID_DT_S)])
-    if plan.behaviour == "initiation":
-        cycles -= np.interp(plan.events["onset"], grid, cycles)
+    for cue, onset in plan.initiations:
+        # Every start is a left first step (phase0): the cycle count is made whole at the
+        # onset by a jump during the standstill, where the gait amplitude is zero.
+        cycles[grid >= cue] -= np.interp(onset, grid, cycles) % 1.0
     zeros = np.zeros_like(grid)
     return Pedestrian(
         index=index, behaviour=plan.behaviour, height=height, child=child, look=look,
@@ -187,6 +191,7 @@ def _pedestrian(index: int, plan: Plan, track: NDArrayF, grid: NDArrayF, height:
         shift=zeros if plan.shift is None else plan.shift,
         sway_period_s=float(rng.uniform(3.0, 6.0)), sway_phase=float(rng.uniform(0, 2 * np.pi)),
         events={k: float(v) for k, v in plan.events.items()},
+        initiations=tuple((float(c), float(o)) for c, o in plan.initiations),
     )
 
 

@@ -203,6 +203,9 @@ def _behaviour_record(scene: _Scene, ped: Pedestrian, instance_token: str) -> di
         "cue_timestamp": events.get("cue"),
         "onset_timestamp": events.get("onset"),
         "events": events,
+        "initiations": [{"cue_timestamp": int(_to_us(scene, cue)),
+                         "onset_timestamp": int(_to_us(scene, onset))}
+                        for cue, onset in ped.initiations],
     }
 
 

@@ -195,7 +195,7 @@ def test_stride_keeps_every_nth_grid_step(built, dataroot: Path, tmp_path: Path)
     ({"stride": 0}, "stride must be an integer >= 1"),
     ({"crop_size": 2}, "crop size must be an integer >= 8"),
     ({"workers": 0}, "workers must be an integer >= 1"),
-    ({"pose_backend": "oracle"}, "pose backend 'oracle' is not available"),
+    ({"pose_backend": "nope"}, "unknown pose backend 'nope'; available: oracle, blazepose"),
     ({"min_height": 4}, "unknown view threshold 'min_height'"),
 ])
 def test_bad_options_are_refused(dataroot: Path, tmp_path: Path, options, message) -> None:
@@ -330,7 +330,7 @@ def test_planning_reads_no_image_and_fixes_every_crop_row(built, dataroot: Path,
 
     monkeypatch.setattr(scene_module, "read_image", no_reading)
     tables = NuScenesTables.load(dataroot, VERSION)
-    settings = build_module._settings("all", 1, 96, 1, {}, None)
+    settings = build_module._settings("all", 1, 96, 1, {})
     tokens = list(build_module._scenes_with_a_split(tables)[0])
     rows = [scene_module.plan_scene(s, settings).crop_rows for s in scene_inputs(tables, tokens)]
     assert all(rows) and sum(rows) == built.manifest["counts"]["crops"] == len(built.crops)

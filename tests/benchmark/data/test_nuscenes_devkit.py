@@ -203,3 +203,37 @@ def test_built_frames_carry_the_devkits_boxes(dataroot, nusc, tmp_path: Path) ->
         np.testing.assert_allclose(ours, their_box, atol=1e-6)
         np.testing.assert_allclose(ours_2d, their_2d, atol=1e-6)
     assert from_devkit > 50 and reconstructed > 0
+
+
+def test_views_are_the_devkits_camera_and_the_crop_centre_ray(dataroot, nusc,
+                                                             tmp_path: Path) -> None:
+    """views.npy row of every crop: the camera's global x, y from the devkit's ego pose and
+    calibration of that image, and the bearing of the ray through the crop centre, which
+    points at the pedestrian (the box centre) within the box's angular size."""
+    pyquaternion = pytest.importorskip("pyquaternion")
+    from benchmark.data.nuscenes.crops import crop_windows
+
+    root, version = dataroot
+    dataset = build(root, version, tmp_path / "ds", progress=False)
+    frames = dataset.table("frames")
+    frames = frames[frames["crop_index"] >= 0]
+    views = dataset.views
+    assert views.shape == (len(dataset.crops), 3)
+    boxes = frames[["box_x0", "box_y0", "box_x1", "box_y1"]].to_numpy()
+    windows = crop_windows(boxes)
+    for row, window in zip(frames.itertuples(), windows, strict=True):
+        sd = nusc.get("sample_data", row.sample_data_token)
+        pose = nusc.get("ego_pose", sd["ego_pose_token"])
+        calib = nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
+        ego, cam = pyquaternion.Quaternion(pose["rotation"]), \
+            pyquaternion.Quaternion(calib["rotation"])
+        position = ego.rotate(calib["translation"]) + np.array(pose["translation"])
+        u, v = window[:2] + (window[2] - 1) / 2
+        ray_camera = np.linalg.solve(np.array(calib["camera_intrinsic"]), [u, v, 1.0])
+        ray = ego.rotate(cam.rotate(ray_camera))
+        ours = views[row.crop_index]
+        np.testing.assert_allclose(ours[:2], position[:2], atol=1e-9)
+        np.testing.assert_allclose(ours[2], np.arctan2(ray[1], ray[0]), atol=1e-9)
+        to_pedestrian = np.arctan2(row.y - position[1], row.x - position[0])
+        off = abs((ours[2] - to_pedestrian + np.pi) % (2 * np.pi) - np.pi)
+        assert off < 0.2

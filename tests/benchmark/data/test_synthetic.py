@@ -24,6 +24,7 @@ from benchmark.data.synthetic import (
     read_config,
     read_joints,
 )
+from benchmark.data.synthetic.config import BEHAVIOURS
 from benchmark.data.synthetic.names import official_scene_names
 from benchmark.data.synthetic.rig import CHANNELS
 from benchmark.errors import DatasetError
@@ -253,13 +254,17 @@ def test_behaviour_table_covers_every_instance(root: Path, nusc) -> None:
     rows = json.loads((root / SMALL.version / BEHAVIOUR_FILE).read_text())
     assert {r["instance_token"] for r in rows} == {i["token"] for i in nusc.instance}
     for row in rows:
-        assert row["behaviour"] in {"standing", "walking", "turning", "stopping", "crossing",
-                                    "initiation"}
-        if row["behaviour"] == "initiation":
-            assert row["onset_timestamp"] - row["cue_timestamp"] == pytest.approx(
-                SMALL.cue_lead_s * 1e6, abs=1)
+        assert row["behaviour"] in set(BEHAVIOURS)
+        starts = row["initiations"]
+        if row["behaviour"] in ("initiation", "stop_and_go"):
+            assert len(starts) == 1 if row["behaviour"] == "initiation" else len(starts) >= 1
+            assert (starts[0]["cue_timestamp"], starts[0]["onset_timestamp"]) == (
+                row["cue_timestamp"], row["onset_timestamp"])
+            for start in starts:
+                assert start["onset_timestamp"] - start["cue_timestamp"] == pytest.approx(
+                    SMALL.cue_lead_s * 1e6, abs=1)
         else:
-            assert row["onset_timestamp"] is None
+            assert row["onset_timestamp"] is None and starts == []
 
 
 def test_config_is_recorded_and_round_trips(root: Path) -> None:

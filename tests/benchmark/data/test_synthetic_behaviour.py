@@ -22,6 +22,8 @@ INITIATIONS = SynthConfig(
     position_noise_m=0.0, ego_max_speed_mps=0.0, seed=11,
 )
 SMOOTHED = INITIATIONS.with_options(smoothing_s=2.0, image_width=160, image_height=90)
+STOP_AND_GO = INITIATIONS.with_options(behaviour_weights=(("stop_and_go", 1.0),),
+                                       scene_duration_s=16.0, image_width=160, image_height=90)
 
 
 def _load(root: Path, config: SynthConfig):
@@ -74,6 +76,37 @@ def test_annotated_centre_is_still_until_onset_then_moves(sharp) -> None:
         later = times > row["onset_timestamp"] + 1_000_000
         assert later.any()
         assert np.linalg.norm(centres[later][0] - centres[0]) > 0.3
+
+
+@pytest.fixture(scope="module")
+def stop_and_go(tmp_path_factory: pytest.TempPathFactory):
+    root = generate(tmp_path_factory.mktemp("stopgo") / "root", STOP_AND_GO, progress=False)
+    return root, *_load(root, STOP_AND_GO)
+
+
+def test_stop_and_go_walkers_start_several_times_each_after_a_standstill(stop_and_go) -> None:
+    _, nusc, behaviour = stop_and_go
+    starts = [len(row["initiations"]) for row in behaviour.values()]
+    assert all(row["behaviour"] == "stop_and_go" for row in behaviour.values())
+    assert min(starts) >= 1 and sum(starts) >= 2 * len(starts)
+    checked = 0
+    for token, row in behaviour.items():
+        times, centres = _annotations(nusc, token)
+        for start in row["initiations"]:
+            cue, onset = start["cue_timestamp"], start["onset_timestamp"]
+            assert onset - cue == pytest.approx(5e5, abs=1)
+            # Still from before the cue to the onset (no position noise in this world) ...
+            still = (times >= cue - 300_000) & (times <= onset)
+            later = (times > onset + 1_200_000) & (times < onset + 1_800_000)
+            if not still.any() or not later.any():
+                continue  # that start is outside the annotated window
+            np.testing.assert_array_equal(centres[still],
+                                          np.broadcast_to(centres[still][0],
+                                                          centres[still].shape))
+            # ... and walking again soon after it.
+            assert np.linalg.norm(centres[later][0] - centres[still][0]) > 0.3
+            checked += 1
+    assert checked >= len(behaviour)
 
 
 def _pose_tracks(root: Path, nusc) -> dict[tuple[str, str], tuple[np.ndarray, np.ndarray]]:
