@@ -172,8 +172,11 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
         from benchmark import figures
 
         for name, members in sorted(groups.items()):
-            written.append(figures.metrics_figure([r for _, r in sorted(members)],
-                                                  out / f"metrics-{name}.png"))
+            records = [r for _, r in sorted(members)]
+            written.append(figures.metrics_figure(records, out / f"metrics-{name}.png"))
+            reliability = figures.reliability_figure(records, out / f"reliability-{name}.png")
+            if reliability is not None:
+                written.append(reliability)
     for path in written:
         print(path)
     return 0
@@ -356,7 +359,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("compare", help="paired bootstrap differences with 95 %% intervals")
     p.add_argument("--predictor", action="append", required=True, help="A, then B")
     _add_common(p, results=True)
-    p.add_argument("--subset", default="full", choices=["full", "motion_changes"])
+    p.add_argument("--subset", default="full",
+                   help="an evaluation set both records hold: full (default), motion_changes, "
+                        "or one the dataset declares, e.g. initiation")
     p.add_argument("--metric", help="one metric (default: all shared)")
     p.add_argument("--horizon", type=float, help="one horizon in seconds, e.g. 3.0")
     p.add_argument("--json", action="store_true", help="machine-readable output")
@@ -366,7 +371,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p, dataset=False, results=True)
     p.add_argument("--dataset", action="append", help="only these datasets (repeatable)")
     p.add_argument("--out", default="leaderboard", help="output folder (default ./leaderboard)")
-    p.add_argument("--no-figures", action="store_true", help="skip the metric-vs-horizon PNGs")
+    p.add_argument("--no-figures", action="store_true",
+                   help="skip the PNGs (metrics against horizon, mode-weight reliability)")
     p.set_defaults(func=cmd_leaderboard)
 
     p = sub.add_parser("show", help="history crops and bird's-eye forecast of one instance")

@@ -4,11 +4,13 @@ The difference A − B of a metric and its 95 % interval come from a paired boot
 the test instances both records share (the same resampled instances for A and B), so no
 re-run is needed. Unimodal predictors have no predRMS/expRMS/minADE/minFDE; as in the
 paper's table, their RMS stands for predRMS and expRMS and their ADE/FDE for minADE/minFDE.
-NLL needs covariances on both sides.
+NLL needs covariances on both sides. Any evaluation set both records hold can be compared;
+an empty one (n = 0, possible on small data) has nothing to compare.
 """
 
 from __future__ import annotations
 
+import difflib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,9 +19,9 @@ from typing import Any
 import numpy as np
 
 from benchmark import metrics
-from benchmark.data.format import EVALUATION_SETS, horizon_key
+from benchmark.data.format import horizon_key
 from benchmark.errors import ResultError
-from benchmark.results import read_instances, read_record, record_path
+from benchmark.results import evaluation_sets, read_instances, read_record, record_path
 
 RESAMPLES = 2000
 SEED = 0
@@ -53,10 +55,7 @@ class Side:
 
 
 def load_side(results_dir: Path, dataset: str, predictor: str, subset: str) -> Side:
-    if subset not in EVALUATION_SETS:
-        raise ResultError(
-            f"unknown subset {subset!r}; expected one of {', '.join(EVALUATION_SETS)}"
-        )
+    """One predictor's record and its per-instance values on evaluation set ``subset``."""
     path = record_path(results_dir, dataset, predictor)
     if not path.is_file():
         raise ResultError(
@@ -64,6 +63,19 @@ def load_side(results_dir: Path, dataset: str, predictor: str, subset: str) -> S
             f"run 'pedbench run --predictor {predictor}' first"
         )
     record = read_record(path)
+    have = evaluation_sets(record)
+    if subset not in have:
+        close = difflib.get_close_matches(subset, have, n=1)
+        hint = f"did you mean {close[0]!r}? " if close else ""
+        raise ResultError(
+            f"the record of {predictor!r} on dataset {dataset!r} has no evaluation set "
+            f"{subset!r}; {hint}it has {', '.join(have)}"
+        )
+    if record["evaluations"][subset]["n"] == 0:
+        raise ResultError(
+            f"evaluation set {subset!r} of dataset {dataset!r} is empty (n = 0), so there is "
+            "nothing to compare on it"
+        )
     return Side(predictor, record, read_instances(path, record)[subset])
 
 

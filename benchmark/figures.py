@@ -10,10 +10,19 @@ red, the prediction point (t0) white with a black edge, each predicted mode blue
 line width growing with its weight, and its 1-σ ellipses at the reported horizons.
 
 Metrics figure: one panel per metric, value against horizon, one colour per predictor,
-solid for the full test split and dashed for motion-changes. A unimodal predictor (scored
-with RMS/ADE/FDE) is drawn in the panels of the multimodal metrics its scores stand in for
-(RMS in predRMS and expRMS, ADE in minADE, FDE in minFDE), as the paper's table compares
-them.
+solid for the full test split, dashed for motion-changes, dotted, dash-dotted, … for any
+further evaluation set (in name order). A unimodal predictor (scored with RMS/ADE/FDE) is
+drawn in the panels of the multimodal metrics its scores stand in for (RMS in predRMS and
+expRMS, ADE in minADE, FDE in minFDE), as the paper's table compares them.
+
+Reliability figure: one column per evaluation set; on top, the accuracy of each weight bin
+(how often a mode of that weight is the closest one at the last horizon) against its
+confidence (mean weight), one line per multimodal predictor, with the diagonal of perfect
+calibration; below, the number of (instance, mode) pairs per bin (log scale). Both come from
+the ``calibration`` blocks of the records (:func:`benchmark.metrics.mode_calibration`).
+
+PNGs carry no time stamp (Agg writes only the Software text chunk), so the same records and
+matplotlib give the same bytes.
 """
 
 from __future__ import annotations
@@ -30,10 +39,13 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Ellipse
+from matplotlib.ticker import NullFormatter
 from numpy.typing import NDArray
 
+from benchmark.leaderboard import set_title
 from benchmark.metrics import METRICS, UNIMODAL_STAND_INS
 from benchmark.protocol import Forecast, History
+from benchmark.results import ordered_sets
 
 #: Pixel density of every figure, dots per inch.
 DPI = 100
@@ -44,8 +56,12 @@ CROP_STRIP_IN = 1.4
 #: Size of one metric panel, inches.
 PANEL_SIZE_IN = (4.0, 3.0)
 PANEL_COLUMNS = 3
+#: Size of one reliability column (diagram above, counts below), inches.
+RELIABILITY_PANEL_IN = (4.0, 4.6)
 PAST, FUTURE, MODE = "tab:green", "tab:red", "tab:blue"
 SET_STYLES = {"full": "-", "motion_changes": "--"}
+#: Line styles of further evaluation sets, in name order (repeated when they run out).
+EXTRA_SET_STYLES = (":", "-.", (0, (5, 1, 1, 1, 1, 1)), (0, (1, 3)))
 
 
 def forecast_figure(
@@ -151,9 +167,10 @@ def metrics_figure(records: Sequence[Mapping[str, Any]], out: Path) -> Path:
                  layout="constrained")
     axes = fig.subplots(rows, columns, squeeze=False).ravel()
     names = sorted({r["predictor"]["name"] for r in records})
-    colours = {name: matplotlib.colormaps["tab10"](i % 10) for i, name in enumerate(names)}
+    colours = _colours(records)
+    styles = _set_styles(ordered_sets(s for r in records for s in r.get("evaluations", {})))
     for ax, metric in zip(axes, panels, strict=False):
-        drawn = {_plot_record(ax, record, metric, colours[record["predictor"]["name"]])
+        drawn = {_plot_record(ax, record, metric, colours[record["predictor"]["name"]], styles)
                  for record in sorted(records, key=lambda r: r["predictor"]["name"])}
         stand_ins = sorted(name for name in drawn - {metric, None})
         info = METRICS.get(metric)
@@ -166,7 +183,7 @@ def metrics_figure(records: Sequence[Mapping[str, Any]], out: Path) -> Path:
         ax.set_visible(False)
     handles = [Line2D([], [], color=colours[n], lw=2, label=n) for n in names]
     handles += [Line2D([], [], color="grey", ls=style, label=name.replace("_", "-"))
-                for name, style in SET_STYLES.items()]
+                for name, style in styles.items()]
     fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 6),
                fontsize=8)
     dataset = sorted({r.get("dataset", {}).get("name", "?") for r in records})
@@ -184,7 +201,21 @@ def _panel_metrics(records: Sequence[Mapping[str, Any]]) -> list[str]:
     return ordered + sorted(present - set(METRICS))
 
 
-def _plot_record(ax: Any, record: Mapping[str, Any], metric: str, colour: Any) -> str | None:
+def _colours(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """One tab10 colour per predictor name, in name order (the same in every figure)."""
+    names = sorted({r["predictor"]["name"] for r in records})
+    return {name: matplotlib.colormaps["tab10"](i % 10) for i, name in enumerate(names)}
+
+
+def _set_styles(sets: Sequence[str]) -> dict[str, Any]:
+    """Line style per evaluation set: :data:`SET_STYLES`, then :data:`EXTRA_SET_STYLES`."""
+    extra = [s for s in sets if s not in SET_STYLES]
+    return {**{s: SET_STYLES[s] for s in sets if s in SET_STYLES},
+            **{s: EXTRA_SET_STYLES[i % len(EXTRA_SET_STYLES)] for i, s in enumerate(extra)}}
+
+
+def _plot_record(ax: Any, record: Mapping[str, Any], metric: str, colour: Any,
+                 styles: Mapping[str, Any]) -> str | None:
     """Draw one record's lines in a panel; return the metric name drawn (``metric`` or its
     unimodal stand-in), None when the record has neither."""
     drawn = None
@@ -194,9 +225,80 @@ def _plot_record(ax: Any, record: Mapping[str, Any], metric: str, colour: Any) -
         points = sorted((float(h), v) for h, v in values.get(name, {}).items() if v is not None)
         if points:
             x, y = zip(*points, strict=True)
-            ax.plot(x, y, SET_STYLES.get(set_name, ":"), marker="o", ms=3, color=colour)
+            ax.plot(x, y, ls=styles[set_name], marker="o", ms=3, color=colour)
             drawn = name
     return drawn
+
+
+def reliability_figure(records: Sequence[Mapping[str, Any]], out: Path) -> Path | None:
+    """Reliability of the mode weights, one column per evaluation set and one line per
+    multimodal predictor; write the PNG to ``out`` and return it, or return None (writing
+    nothing) when no record has a ``calibration`` block (unimodal predictors only, or
+    records older than calibration).
+
+    Args:
+        records: result records of one dataset in the layout of DESIGN §8, whose evaluation
+            blocks may hold ``calibration`` = {"horizon", "ece", "bins": {"count",
+            "confidence", "accuracy"}}.
+        out: PNG path to write.
+    """
+    calibrated = sorted((r for r in records if any(
+        block.get("calibration") for block in r.get("evaluations", {}).values())),
+        key=lambda r: r["predictor"]["name"])
+    if not calibrated:
+        return None
+    sets = ordered_sets(s for r in calibrated for s in r["evaluations"])
+    colours = _colours(records)
+    width, height = RELIABILITY_PANEL_IN
+    fig = Figure(figsize=(width * len(sets), height), dpi=DPI, layout="constrained")
+    axes = fig.subplots(2, len(sets), squeeze=False, sharex="col",
+                        gridspec_kw={"height_ratios": (3.0, 1.0)})
+    horizons = set()
+    for column, subset in enumerate(sets):
+        top, bottom = axes[0, column], axes[1, column]
+        top.plot((0, 1), (0, 1), ls="--", color="grey", lw=1, label="calibrated")
+        for i, record in enumerate(calibrated):
+            block = record["evaluations"].get(subset, {}).get("calibration")
+            if block:
+                horizons.add(block["horizon"])
+                _plot_reliability(top, bottom, block, record["predictor"]["name"],
+                                  colours[record["predictor"]["name"]], i, len(calibrated))
+        n = next((r["evaluations"][subset]["n"] for r in calibrated
+                  if subset in r["evaluations"]), 0)
+        top.set_title(f"{set_title(subset)} (n = {n})", fontsize=10)
+        if n == 0:
+            top.text(0.5, 0.5, "no instances", ha="center", va="center", color="grey")
+        top.set(xlim=(0, 1), ylim=(0, 1), ylabel="accuracy (closest mode)")
+        top.grid(True, alpha=0.3)
+        top.legend(fontsize=7, loc="upper left")
+        bottom.set(xlabel="confidence (mode weight)", ylabel="pairs")
+        bottom.grid(True, alpha=0.3)
+    at = ", ".join(f"{float(h):g} s" for h in sorted(horizons, key=float))
+    dataset = sorted({r.get("dataset", {}).get("name", "?") for r in records})
+    fig.suptitle(f"mode-weight reliability at {at} — {', '.join(dataset)}", fontsize=11)
+    return _write_png(fig, Path(out))
+
+
+def _plot_reliability(top: Any, bottom: Any, block: Mapping[str, Any], name: str,
+                      colour: Any, index: int, of: int) -> None:
+    """One predictor's bins: accuracy against confidence above, pair counts as bars below
+    (the predictors' bars side by side within each bin)."""
+    bins = block["bins"]
+    edges = np.linspace(0.0, 1.0, len(bins["count"]) + 1)
+    points = [(c, a) for c, a in zip(bins["confidence"], bins["accuracy"], strict=True)
+              if c is not None and a is not None]
+    ece = "—" if block["ece"] is None else f"{block['ece']:.3f}"
+    if points:
+        x, y = zip(*points, strict=True)
+        top.plot(x, y, "o-", ms=3, color=colour, label=f"{name} (ECE {ece})")
+    width = (edges[1] - edges[0]) / (of + 1)
+    left = edges[:-1] + width * (index + 0.5)
+    counts = np.asarray(bins["count"], dtype=float)
+    if counts.any():
+        bottom.bar(left, counts, width=width, align="edge", color=colour)
+        bottom.set_yscale("log")
+        bottom.set_ylim(bottom=0.8)  # a bin of one pair still shows
+        bottom.yaxis.set_minor_formatter(NullFormatter())
 
 
 def _write_png(fig: Figure, out: Path) -> Path:

@@ -2,10 +2,12 @@
 
 The layout is the paper's Table I: metric groups as row blocks (RMS for unimodal predictors;
 predRMS, minADE, minFDE, expRMS, NLL for multimodal ones), one row per predictor, columns
-Full and Motion-changes at each of the dataset's horizons, the best value of each column of a
-block in bold (compared at the printed precision, so ties are all bold). Everything comes
-from result records alone and the output is deterministic: records are sorted, and nothing
-time- or machine-dependent is printed.
+every evaluation set of the records (Full, Motion changes, then any other by name) at each of
+the dataset's horizons, the best value of each column of a block in bold (compared at the
+printed precision, so ties are all bold). A last block, ECE, gives the expected calibration
+error of the mode weights of multimodal predictors, one value per evaluation set at the last
+horizon. Everything comes from result records alone and the output is deterministic:
+records are sorted, and nothing time- or machine-dependent is printed.
 """
 
 from __future__ import annotations
@@ -16,13 +18,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmark.data.format import EVALUATION_SETS
 from benchmark.errors import ResultError
-from benchmark.metrics import METRICS
+from benchmark.metrics import CALIBRATION_BINS, ECE, METRICS, MetricInfo
+from benchmark.results import ordered_sets
 
-SET_TITLES = {"full": "Full", "motion_changes": "Motion changes"}
-#: Row-block order of the paper's Table I.
-BLOCK_ORDER = ("RMS", "predRMS", "minADE", "minFDE", "expRMS", "NLL")
+SET_TITLES = {"full": "Full", "motion_changes": "Motion changes", "initiation": "Initiation"}
+#: Row-block order of the paper's Table I, then the calibration of the mode weights.
+BLOCK_ORDER = ("RMS", "predRMS", "minADE", "minFDE", "expRMS", "NLL", ECE.name)
 ETH_UCY_PREFIX = "eth-ucy-"
 ETH_UCY_SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
 
@@ -38,6 +40,7 @@ class Row:
 class Block:
     metric: str
     rows: tuple[Row, ...]
+    horizon: str | None = None  # only the columns of this horizon hold values (ECE)
 
 
 @dataclass(frozen=True)
@@ -45,13 +48,32 @@ class DatasetTable:
     dataset: str
     fingerprint: str
     horizons: tuple[str, ...]  # horizon keys, e.g. ("1.0", "2.0", "3.0")
-    counts: Mapping[str, int]  # evaluation set -> instances
+    counts: Mapping[str, int]  # evaluation set -> instances, in table order
     blocks: tuple[Block, ...]
     predictors: tuple[Mapping[str, Any], ...]  # provenance rows
 
     @property
+    def sets(self) -> tuple[str, ...]:
+        return tuple(self.counts)
+
+    @property
     def columns(self) -> tuple[tuple[str, str], ...]:
-        return tuple((s, h) for s in EVALUATION_SETS for h in self.horizons)
+        return tuple((s, h) for s in self.sets for h in self.horizons)
+
+    @property
+    def has_calibration(self) -> bool:
+        return any(b.metric == ECE.name for b in self.blocks)
+
+
+def set_title(name: str) -> str:
+    """Title of an evaluation set in tables: "Full", "Motion changes", "Initiation"; any
+    other name as words ("late_start" -> "Late start")."""
+    return SET_TITLES.get(name) or name.replace("_", " ").capitalize()
+
+
+def metric_info(metric: str) -> MetricInfo:
+    """Metadata of a row block's metric (the ECE is not a per-instance metric)."""
+    return ECE if metric == ECE.name else METRICS[metric]
 
 
 def _is_unimodal(record: Mapping[str, Any]) -> bool:
@@ -76,24 +98,42 @@ def group_records(records: Sequence[tuple[Path, Mapping[str, Any]]]) -> dict[str
     return dict(groups)
 
 
+def _ece(record: Mapping[str, Any], subset: str, horizon: str) -> float | None:
+    calibration = record["evaluations"].get(subset, {}).get("calibration")
+    if not calibration or calibration["horizon"] != horizon:
+        return None
+    return calibration["ece"]
+
+
+def _has_calibration(record: Mapping[str, Any]) -> bool:
+    return any(block.get("calibration") for block in record["evaluations"].values())
+
+
 def dataset_table(members: Sequence[tuple[Path, Mapping[str, Any]]]) -> DatasetTable:
     records = sorted((r for _, r in members), key=lambda r: r["predictor"]["name"])
     first = records[0]
     horizons = tuple(first["evaluations"]["full"]["metrics"][
         next(iter(first["evaluations"]["full"]["metrics"]))
     ])
-    columns = [(s, h) for s in EVALUATION_SETS for h in horizons]
+    # Records of one build declare the same sets; a record that lacks one shows "—" there.
+    sets = ordered_sets(s for r in records for s in r["evaluations"])
+    columns = [(s, h) for s in sets for h in horizons]
     blocks = []
-    for metric in BLOCK_ORDER:
+    for metric in BLOCK_ORDER[:-1]:
         rows = []
         for record in records:
             by_set = record["evaluations"]
             if metric not in by_set["full"]["metrics"]:
                 continue
-            values = tuple(by_set[s]["metrics"][metric].get(h) for s, h in columns)
+            values = tuple(by_set.get(s, {}).get("metrics", {}).get(metric, {}).get(h)
+                           for s, h in columns)
             rows.append((record["predictor"]["name"], values))
         if rows:
             blocks.append(Block(metric, _mark_best(metric, rows, len(columns))))
+    rows = [(r["predictor"]["name"], tuple(_ece(r, s, h) for s, h in columns))
+            for r in records if _has_calibration(r)]
+    if rows:
+        blocks.append(Block(ECE.name, _mark_best(ECE.name, rows, len(columns)), horizons[-1]))
     provenance = tuple(
         {"name": r["predictor"]["name"], "distribution": r["predictor"]["distribution"],
          "version": r["predictor"]["version"], "modes": r["predictor"].get("modes"),
@@ -101,13 +141,14 @@ def dataset_table(members: Sequence[tuple[Path, Mapping[str, Any]]]) -> DatasetT
          "checkpoint": (r["predictor"].get("checkpoint_sha256") or "")[:12] or "—"}
         for r in records
     )
-    counts = {s: int(first["evaluations"][s]["n"]) for s in EVALUATION_SETS}
+    counts = {s: int(next(r["evaluations"][s]["n"] for r in records if s in r["evaluations"]))
+              for s in sets}
     return DatasetTable(first["dataset"]["name"], first["dataset"]["fingerprint"], horizons,
                         counts, tuple(blocks), provenance)
 
 
 def _mark_best(metric: str, rows: list, ncols: int) -> tuple[Row, ...]:
-    info = METRICS[metric]
+    info = metric_info(metric)
     best = []
     for col in range(ncols):
         shown = [round(v[col], info.decimals) for _, v in rows if v[col] is not None]
@@ -135,6 +176,32 @@ def _horizon_label(key: str) -> str:
 # --- Markdown ---------------------------------------------------------------------------
 
 
+#: The definition of the ECE block, printed below the tables that have one.
+ECE_NOTE = (
+    "ECE is the expected calibration error of the mode weights of multimodal predictors at "
+    "the last horizon: every (instance, mode) pair is binned by its weight into "
+    f"{CALIBRATION_BINS} equal-width bins over [0, 1], and ECE = Σ_b (n_b / N) "
+    "|acc_b − conf_b|, where conf_b is the mean weight of the n_b pairs of bin b, acc_b the "
+    "fraction of them whose mode is the closest one to the true position at the last "
+    "horizon, and N the number of pairs; 0 means that a mode of weight w is the closest one "
+    "a fraction w of the time. `pedbench leaderboard` draws the bins as "
+    "`reliability-<dataset>.png`; see docs/metrics.md."
+)
+
+
+def _cells(t: DatasetTable, block: Block, row: Row, bold: str) -> list[str]:
+    """The row's cells; ``bold`` wraps a best value ("**{}**"); columns the block does not
+    fill (ECE at horizons other than its own) are empty."""
+    decimals = metric_info(block.metric).decimals
+    cells = []
+    for (_, h), value, best in zip(t.columns, row.values, row.best, strict=True):
+        if block.horizon is not None and h != block.horizon:
+            cells.append("")
+        else:
+            cells.append(bold.format(_fmt(value, decimals)) if best else _fmt(value, decimals))
+    return cells
+
+
 def markdown(tables: Sequence[DatasetTable], eth_ucy: EthUcyTable | None = None) -> str:
     lines = ["# pedbench leaderboard", "",
              "Generated by `pedbench leaderboard` from result records; do not edit by hand. "
@@ -148,19 +215,19 @@ def markdown(tables: Sequence[DatasetTable], eth_ucy: EthUcyTable | None = None)
 
 
 def _markdown_table(t: DatasetTable) -> list[str]:
-    counts = ", ".join(f"{SET_TITLES[s]}: n = {t.counts[s]}" for s in EVALUATION_SETS)
-    header = ["Metric", "Predictor"] + [f"{SET_TITLES[s]} {_horizon_label(h)}"
+    counts = ", ".join(f"{set_title(s)}: n = {n}" for s, n in t.counts.items())
+    header = ["Metric", "Predictor"] + [f"{set_title(s)} {_horizon_label(h)}"
                                          for s, h in t.columns]
     lines = [f"## Dataset `{t.dataset}`", "", f"Fingerprint `{t.fingerprint}`. {counts}.", "",
              "| " + " | ".join(header) + " |",
              "|" + "|".join(["---", "---"] + ["---:"] * len(t.columns)) + "|"]
     for block in t.blocks:
-        decimals = METRICS[block.metric].decimals
         for i, row in enumerate(block.rows):
             cells = [block.metric if i == 0 else "", row.predictor]
-            cells += [f"**{_fmt(v, decimals)}**" if b else _fmt(v, decimals)
-                      for v, b in zip(row.values, row.best, strict=True)]
+            cells += _cells(t, block, row, "**{}**")
             lines.append("| " + " | ".join(cells) + " |")
+    if t.has_calibration:
+        lines += ["", ECE_NOTE]
     lines += ["", "| Predictor | Distribution | Version | Modes | Inputs | Checkpoint |",
               "|---|---|---|---:|---|---|"]
     for p in t.predictors:
@@ -193,16 +260,19 @@ def latex(tables: Sequence[DatasetTable], eth_ucy: EthUcyTable | None = None) ->
 
 
 def _latex_table(t: DatasetTable) -> list[str]:
-    nh = len(t.horizons)
-    spec = "c c | " + " | ".join(" ".join(["c"] * nh) for _ in EVALUATION_SETS)
+    nh, last = len(t.horizons), len(t.sets) - 1
+    spec = "c c | " + " | ".join(" ".join(["c"] * nh) for _ in t.sets)
     sets = " & ".join(
-        f"\\multicolumn{{{nh}}}{{c{'|' if i < len(EVALUATION_SETS) - 1 else ''}}}"
-        f"{{{SET_TITLES[s]} (n = {t.counts[s]})}}" for i, s in enumerate(EVALUATION_SETS)
+        f"\\multicolumn{{{nh}}}{{c{'|' if i < last else ''}}}"
+        f"{{{_tex_escape(set_title(s))} (n = {t.counts[s]})}}" for i, s in enumerate(t.sets)
     )
     horizons = " & ".join(_horizon_label(h) for _, h in t.columns)
+    ece = (f" ECE: expected calibration error of the mode weights at "
+           f"{_horizon_label(t.horizons[-1])} ({CALIBRATION_BINS} weight bins)."
+           if t.has_calibration else "")
     lines = ["\\begin{table}[!t]",
              f"\\caption{{pedbench results on \\texttt{{{_tex_escape(t.dataset)}}} "
-             f"(fingerprint \\texttt{{{t.fingerprint[:12]}}}).}}",
+             f"(fingerprint \\texttt{{{t.fingerprint[:12]}}}).{ece}}}",
              f"\\label{{tab:pedbench-{_tex_escape(t.dataset)}}}",
              "\\begin{center}",
              f"\\begin{{tabular}}{{{spec}}}",
@@ -212,13 +282,10 @@ def _latex_table(t: DatasetTable) -> list[str]:
              f"\\multicolumn{{2}}{{c|}}{{Time horizon}} & {horizons} \\\\",
              "\\hline"]
     for block in t.blocks:
-        decimals = METRICS[block.metric].decimals
         for i, row in enumerate(block.rows):
             head = (f"\\multicolumn{{1}}{{c|}}{{\\multirow{{{len(block.rows)}}}{{*}}"
                     f"{{{block.metric}}}}}" if i == 0 else "\\multicolumn{1}{c|}{}")
-            cells = [f"\\textbf{{{_fmt(v, decimals)}}}" if b else _fmt(v, decimals)
-                     for v, b in zip(row.values, row.best, strict=True)]
-            cells = [c.replace("—", "--") for c in cells]
+            cells = [c.replace("—", "--") for c in _cells(t, block, row, "\\textbf{{{}}}")]
             lines.append(f"{head} & {_tex_escape(row.predictor)} & " + " & ".join(cells)
                          + " \\\\")
         lines.append("\\hline")

@@ -29,6 +29,19 @@ a sum of squares that stays non-negative and finite for near-singular covariance
 far-tail errors. The mixture is combined with logsumexp over modes, so a zero weight
 (log 0 = -inf) drops its mode without producing NaN.
 
+Mode-weight calibration (multimodal forecasts, K > 1, at one horizon step h, in practice the
+last horizon): k°_i = argmin_k d_ikh is the closest mode (the first index on ties). Every
+(instance, mode) pair is one prediction "mode k is the closest one" made with confidence
+pi_ik; the N = (instances) x K pairs are put in B equal-width bins over [0, 1] (bin b holds
+b/B <= pi < (b+1)/B, the last one also pi = 1), and per bin b with n_b pairs
+
+    conf_b = mean of pi_ik over the pairs in b          (mean weight)
+    acc_b  = mean of [k = k°_i] over the pairs in b     (how often that mode is the closest)
+    ECE    = sum_b (n_b / N) |acc_b - conf_b|
+
+Weights are calibrated when acc_b = conf_b in every bin (ECE = 0): a mode given weight 0.3
+is the closest one 30 % of the time.
+
 Confidence intervals are percentile bootstrap intervals over instances: instances are
 resampled with replacement (a seeded numpy Generator), the metric is re-aggregated on each
 resample (for "rms" metrics: the square root of the resampled mean squared distance) and
@@ -40,6 +53,7 @@ from __future__ import annotations
 
 import difflib
 import functools
+import math
 import operator
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -72,10 +86,11 @@ class MetricInfo:
 
     Attributes:
         name: as in DESIGN §6 and result records, e.g. "minADE".
-        unit: "m" or "nats".
+        unit: "m", "nats", or "" for a dimensionless number.
         lower_is_better: True for every metric here.
         decimals: digits shown in tables (2, like the paper).
-        aggregate: "mean", or "rms" (square root of the mean of squared distances).
+        aggregate: "mean", or "rms" (square root of the mean of squared distances); "binned"
+            for :data:`ECE`, computed from bins of (instance, mode) pairs.
         multimodal: True for the metrics of multimodal forecasts.
         description: one line for legends and help.
     """
@@ -110,6 +125,12 @@ METRICS: dict[str, MetricInfo] = {
                    "negative log-likelihood of the true position under the Gaussian mixture"),
     )
 }  # fmt: skip
+#: Expected calibration error of the mode weights (:func:`mode_calibration`): not a mean of
+#: per-instance values, so it is not in :data:`METRICS` and has no bootstrap interval.
+ECE = MetricInfo("ECE", "", True, 3, "binned", True,
+                 "expected calibration error of the mode weights at the last horizon")
+#: Equal-width weight bins over [0, 1] of the reliability table.
+CALIBRATION_BINS = 10
 UNIMODAL_METRICS: tuple[str, ...] = ("RMS", "ADE", "FDE")
 MULTIMODAL_METRICS: tuple[str, ...] = ("predRMS", "minADE", "minFDE", "expRMS", "NLL")
 #: The unimodal metric that stands for a multimodal one against a unimodal predictor (for
@@ -263,6 +284,73 @@ def rms_sq(dists: NDArray, horizon_step: int) -> NDArrayF64:
     """
     at_h = fde(dists, horizon_step)
     return at_h * at_h
+
+
+def closest_mode(means_h: NDArray, future_h: NDArray) -> NDArray[np.int64]:
+    """(N,) index k°_i of the mode closest to the true position (the first on ties).
+
+    Args:
+        means_h: (N, K, 2) mode means at one step, metres.
+        future_h: (N, 2) true positions at that step, metres.
+    """
+    diff = np.subtract(means_h, future_h[:, None], dtype=np.float64)
+    return np.argmin(np.einsum("nkc,nkc->nk", diff, diff), axis=1).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Reliability table of mode weights; see :func:`mode_calibration`.
+
+    Attributes:
+        count: (B,) int64 number of (instance, mode) pairs per weight bin.
+        confidence: (B,) mean weight of the pairs of each bin, NaN for an empty bin.
+        accuracy: (B,) fraction of the pairs of each bin whose mode is the closest one, NaN
+            for an empty bin.
+        ece: sum_b (n_b / N) |accuracy_b - confidence_b|; NaN without any pair.
+    """
+
+    count: NDArray[np.int64]
+    confidence: NDArrayF64
+    accuracy: NDArrayF64
+    ece: float
+
+
+def mode_calibration(
+    weights: NDArray, closest: NDArray, bins: int = CALIBRATION_BINS
+) -> Calibration:
+    """Reliability of mode weights: every (instance, mode) pair binned by its weight pi_ik
+    into ``bins`` equal-width bins over [0, 1], and per bin the mean weight (confidence)
+    against the fraction of pairs whose mode is the closest one k°_i (accuracy);
+    ECE = sum_b (n_b / N) |acc_b - conf_b| over the N = (instances) x K pairs.
+
+    Args:
+        weights: (N, K) mode weights in [0, 1], each row summing to 1.
+        closest: (N,) index k°_i in 0..K-1 of the closest mode (see :func:`closest_mode`).
+        bins: number of equal-width bins; bin b holds b/B <= pi < (b+1)/B, the last one
+            also pi = 1.
+    """
+    weights = np.asarray(weights, dtype=np.float64)
+    closest = np.asarray(closest)
+    if weights.ndim != 2 or np.shape(closest) != weights.shape[:1]:
+        raise MetricInputError(
+            f"calibration needs (N, K) weights and (N,) closest-mode indices, got shapes "
+            f"{weights.shape} and {np.shape(closest)}"
+        )
+    if closest.size and (closest.min() < 0 or closest.max() >= weights.shape[1]):
+        raise MetricInputError(
+            f"closest-mode indices must lie in 0..{weights.shape[1] - 1}, got "
+            f"{closest.min()}..{closest.max()}"
+        )
+    flat = weights.ravel()
+    hit = (np.arange(weights.shape[1]) == closest[:, None]).ravel()
+    index = np.clip(np.floor(flat * bins).astype(np.int64), 0, bins - 1)
+    count = np.bincount(index, minlength=bins)
+    weight_sum = np.bincount(index, weights=flat, minlength=bins)
+    hit_sum = np.bincount(index, weights=hit.astype(np.float64), minlength=bins)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        confidence, accuracy = weight_sum / count, hit_sum / count
+    ece = float(np.abs(hit_sum - weight_sum).sum() / flat.size) if flat.size else math.nan
+    return Calibration(count, confidence, accuracy, ece)
 
 
 # --- metrics of a forecast ---------------------------------------------------------------

@@ -8,9 +8,9 @@ from typing import Any
 from tabulate import tabulate
 
 from benchmark.compare import Difference
-from benchmark.data.format import EVALUATION_SETS
-from benchmark.leaderboard import SET_TITLES
-from benchmark.metrics import METRICS
+from benchmark.leaderboard import set_title
+from benchmark.metrics import ECE, METRICS
+from benchmark.results import evaluation_sets
 
 
 def _interval(value: float | None, ci: Sequence[float | None], decimals: int) -> str:
@@ -23,28 +23,46 @@ def _interval(value: float | None, ci: Sequence[float | None], decimals: int) ->
 
 
 def run_table(record: Mapping[str, Any], *, intervals: bool = True) -> str:
-    """Metrics as rows, Full and Motion-changes at each horizon as columns."""
+    """Metrics as rows, every evaluation set of the record (Full, Motion changes, then the
+    others by name) at each horizon as columns; an empty set shows "—"; multimodal records
+    add a line with the ECE of the mode weights per set."""
     evaluations = record["evaluations"]
+    sets = evaluation_sets(record)
     names = [m for m in METRICS if m in evaluations["full"]["metrics"]]
     horizons = list(evaluations["full"]["metrics"][names[0]])
-    header = ["metric"] + [f"{SET_TITLES[s]} {float(h):g} s" for s in EVALUATION_SETS
-                           for h in horizons]
+    header = ["metric"] + [f"{set_title(s)} {float(h):g} s" for s in sets for h in horizons]
     rows = []
     for name in names:
         decimals = METRICS[name].decimals + 1
         row = [name]
-        for subset in EVALUATION_SETS:
+        for subset in sets:
             block = evaluations[subset]
             for h in horizons:
-                ci = block["ci95"][name][h] if intervals else []
-                row.append(_interval(block["metrics"][name][h], ci, decimals))
+                value = block["metrics"].get(name, {}).get(h)
+                ci = block["ci95"].get(name, {}).get(h, []) if intervals else []
+                row.append(_interval(value, ci, decimals))
         rows.append(row)
-    counts = ", ".join(f"{SET_TITLES[s]} n = {evaluations[s]['n']}" for s in EVALUATION_SETS)
+    counts = ", ".join(f"{set_title(s)} n = {evaluations[s]['n']}" for s in sets)
     p, d = record["predictor"], record["dataset"]
     title = (f"{p['name']} ({p['distribution']} {p['version']}) on {d['name']} "
              f"[{d['fingerprint'][:12]}]; {counts}")
     note = "values with 95 % bootstrap intervals; metres, NLL in nats" if intervals else ""
-    return "\n".join(x for x in (title, tabulate(rows, header, disable_numparse=True), note) if x)
+    table = tabulate(rows, header, disable_numparse=True)
+    return "\n".join(x for x in (title, table, _calibration_line(record), note) if x)
+
+
+def _calibration_line(record: Mapping[str, Any]) -> str:
+    """"ECE of the mode weights at 3 s: Full 0.031, …" ("" when no set has calibration)."""
+    blocks = {s: record["evaluations"][s].get("calibration") for s in evaluation_sets(record)}
+    horizons = {b["horizon"] for b in blocks.values() if b}
+    if not horizons:
+        return ""
+    shown = ", ".join(
+        f"{set_title(s)} {_interval(b['ece'] if b else None, [], ECE.decimals)}"
+        for s, b in blocks.items()
+    )
+    at = " and ".join(f"{float(h):g} s" for h in sorted(horizons, key=float))
+    return f"ECE of the mode weights at {at}: {shown}"
 
 
 def compare_table(differences: Sequence[Difference], a: str, b: str) -> str:

@@ -12,7 +12,7 @@ import hashlib
 import io
 import json
 import re
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +25,21 @@ SCHEMA_VERSION = 1
 INSTANCES_SUFFIX = ".instances.npz"
 _HORIZON_KEY = re.compile(r"^\d+\.\d$")
 _NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")
+#: Mode weights may exceed 1 by the forecast validator's tolerance on their sum.
+_WEIGHT_SLACK = 1e-6
+
+
+def ordered_sets(names: Iterable[str]) -> tuple[str, ...]:
+    """Evaluation-set names in table order: ``full``, ``motion_changes``, then the others by
+    name (the order in which datasets declare and records hold them)."""
+    names = set(names)
+    return (tuple(s for s in EVALUATION_SETS if s in names)
+            + tuple(sorted(names - set(EVALUATION_SETS))))
+
+
+def evaluation_sets(record: Mapping[str, Any]) -> tuple[str, ...]:
+    """The evaluation sets of a record, in table order."""
+    return ordered_sets(record["evaluations"])
 
 
 def record_path(results_dir: Path, dataset_name: str, predictor_name: str) -> Path:
@@ -135,9 +150,12 @@ def validate_record(record: Any, *, source: str) -> None:
         need(dataset, key, str, "dataset.")
     evaluations = need(record, "evaluations", dict, "")
     for subset in EVALUATION_SETS:
+        need(evaluations, subset, dict, "evaluations.")
+    for subset in ordered_sets(evaluations):
         block = need(evaluations, subset, dict, "evaluations.")
         where = f"evaluations.{subset}."
-        need(block, "n", int, where)
+        if need(block, "n", int, where) < 0:
+            raise ResultError(f"{source}: {where}n is negative")
         metrics = need(block, "metrics", dict, where)
         intervals = need(block, "ci95", dict, where)
         for metric, by_horizon in metrics.items():
@@ -146,11 +164,44 @@ def validate_record(record: Any, *, source: str) -> None:
             for key, value in ci.items():
                 if not (isinstance(value, list) and len(value) == 2):
                     raise ResultError(f"{source}: {where}ci95.{metric}.{key} is not [lo, hi]")
+        if block.get("calibration") is not None:
+            _check_calibration(block["calibration"], f"{where}calibration", source)
     runtime = need(record, "runtime", dict, "")
     need(runtime, "predict_s", (int, float), "runtime.")
     need(runtime, "instances_per_s", (int, float), "runtime.")
     need(record, "pedbench_version", str, "")
     need(record, "created", str, "")
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _check_calibration(calibration: Any, where: str, source: str) -> None:
+    """``{"horizon": "3.0", "ece": x, "bins": {"count": [...], "confidence": [...],
+    "accuracy": [...]}}``; ece, confidence and accuracy may be null (no pairs)."""
+    if not isinstance(calibration, dict):
+        raise ResultError(f"{source}: {where} must be null or an object")
+    horizon = calibration.get("horizon")
+    if not isinstance(horizon, str) or not _HORIZON_KEY.match(horizon):
+        raise ResultError(f"{source}: {where}.horizon is {horizon!r}; expected e.g. '3.0'")
+    ece = calibration.get("ece", "missing")
+    if ece is not None and not (_is_number(ece) and 0.0 <= ece <= 1.0 + _WEIGHT_SLACK):
+        raise ResultError(f"{source}: {where}.ece is {ece!r}; expected a number in [0, 1]")
+    bins = calibration.get("bins")
+    if not isinstance(bins, dict):
+        raise ResultError(f"{source}: {where}.bins is missing")
+    columns = [bins.get(k) for k in ("count", "confidence", "accuracy")]
+    if not all(isinstance(c, list) for c in columns) or len({len(c) for c in columns}) != 1 \
+            or not columns[0]:
+        raise ResultError(f"{source}: {where}.bins must hold count, confidence and accuracy "
+                          "lists of one length")
+    if not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in columns[0]):
+        raise ResultError(f"{source}: {where}.bins.count must hold counts")
+    for name, column in zip(("confidence", "accuracy"), columns[1:], strict=True):
+        if not all(v is None or _is_number(v) and 0.0 <= v <= 1.0 + _WEIGHT_SLACK
+                   for v in column):
+            raise ResultError(f"{source}: {where}.bins.{name} must hold fractions or null")
 
 
 def _check_horizons(by_horizon: Any, where: str, source: str) -> None:
@@ -160,5 +211,5 @@ def _check_horizons(by_horizon: Any, where: str, source: str) -> None:
         if not _HORIZON_KEY.match(key):
             raise ResultError(f"{source}: {where} has horizon key {key!r}; expected e.g. '3.0'")
         # null stands for a value that is not finite (JSON has no infinity)
-        if value is not None and (not isinstance(value, (int, float)) or isinstance(value, bool)):
+        if value is not None and not _is_number(value):
             raise ResultError(f"{source}: {where}.{key} is not a number")

@@ -23,7 +23,7 @@ from tqdm import tqdm
 from benchmark import __version__, metrics, paths, registry
 from benchmark.checkpoints import CheckpointState, ensure_trained
 from benchmark.data.catalog import resolve_dataset
-from benchmark.data.format import EVALUATION_SETS, Dataset, Split, horizon_key
+from benchmark.data.format import Dataset, Split, horizon_key
 from benchmark.errors import PedbenchError
 from benchmark.protocol import Forecast, is_trainable, validate_forecast
 from benchmark.results import SCHEMA_VERSION, record_path, write_record
@@ -103,62 +103,98 @@ def forecasts(
 
 @dataclass(frozen=True)
 class Scores:
+    """Per-instance scores of one predictor over the test split, row for row."""
+
     values: dict[str, dict[int, np.ndarray]]  # metric -> horizon step -> (N,) per instance
     predict_s: float  # time spent inside predict
     modes: int  # K of the forecasts
+    weights: np.ndarray  # (N, K) mode weights
+    closest: np.ndarray  # (N,) int64 index of the mode closest to the truth at the last horizon
 
 
 def score(dataset: Dataset, predictor: Any, name: str, *, progress: bool = True) -> Scores:
-    """Per-instance values of every applicable metric over the test split."""
+    """Per-instance values of every applicable metric over the test split, and the mode
+    weights with the closest mode at the dataset's last horizon (for calibration)."""
     steps = dataset.horizon_steps
+    last = steps[-1] - 1
     parts: list[dict[str, dict[int, np.ndarray]]] = []
+    weights: list[np.ndarray] = []
+    closest: list[np.ndarray] = []
     predict_s, modes = 0.0, 0
     for forecast, future, elapsed in forecasts(dataset.split("test"), predictor, name,
                                                progress=progress):
         predict_s += elapsed
+        if modes and forecast.num_modes != modes:
+            raise PedbenchError(
+                f"predictor {name!r} returned {modes} modes in one batch and "
+                f"{forecast.num_modes} in another; K must be the same for every batch"
+            )
         modes = forecast.num_modes
         parts.append(metrics.per_instance(forecast, future, steps))
+        weights.append(np.asarray(forecast.weights, dtype=np.float64))
+        closest.append(metrics.closest_mode(forecast.means[:, :, last], future[:, last]))
     if not parts:
         raise PedbenchError(f"dataset {dataset.name!r} has an empty test split")
     values = {m: {h: np.concatenate([p[m][h] for p in parts]) for h in steps} for m in parts[0]}
-    return Scores(values, predict_s, modes)
+    return Scores(values, predict_s, modes, np.concatenate(weights), np.concatenate(closest))
 
 
 def _finite(value: float) -> float | None:
     return float(value) if math.isfinite(value) else None
 
 
-def evaluation_block(values: Mapping[str, Mapping[int, np.ndarray]], dataset: Dataset):
-    """The ``evaluations`` part of a record, and the per-instance arrays to store beside it."""
+def _calibration_block(scores: Scores, rows: np.ndarray | None,
+                       dataset: Dataset) -> dict[str, Any] | None:
+    """Reliability of the mode weights at the last horizon (None for K = 1)."""
+    if scores.modes < 2:
+        return None
+    weights = scores.weights if rows is None else scores.weights[rows]
+    closest = scores.closest if rows is None else scores.closest[rows]
+    table = metrics.mode_calibration(weights, closest)
+    return {"horizon": horizon_key(dataset.horizons_s[-1]), "ece": _finite(table.ece),
+            "bins": {"count": [int(c) for c in table.count],
+                     "confidence": [_finite(v) for v in table.confidence],
+                     "accuracy": [_finite(v) for v in table.accuracy]}}
+
+
+def evaluation_block(scores: Scores, dataset: Dataset):
+    """The ``evaluations`` part of a record, and the per-instance arrays to store beside it.
+
+    An empty evaluation set (possible on small data) is recorded with n = 0 and null
+    metrics and intervals."""
     evaluations, instances = {}, {}
     test_ids = dataset.split("test").instance_ids
-    for subset in EVALUATION_SETS:
+    for subset in dataset.evaluation_sets:
         rows = dataset.evaluation_rows(subset)
-        block = {"n": int(len(test_ids) if rows is None else len(rows)), "metrics": {},
-                 "ci95": {}}
+        n = int(len(test_ids) if rows is None else len(rows))
+        block: dict[str, Any] = {"n": n, "metrics": {}, "ci95": {}}
         stored = {"instance_id": test_ids if rows is None else test_ids[rows]}
-        for metric, by_step in values.items():
+        for metric, by_step in scores.values.items():
             block["metrics"][metric], block["ci95"][metric] = {}, {}
             for horizon_s, step in zip(dataset.horizons_s, dataset.horizon_steps, strict=True):
                 per = by_step[step] if rows is None else by_step[step][rows]
                 key = horizon_key(horizon_s)
-                block["metrics"][metric][key] = _finite(metrics.aggregate(metric, per))
-                lo, hi = metrics.bootstrap_ci(metric, per, resamples=BOOTSTRAP_RESAMPLES,
-                                              seed=BOOTSTRAP_SEED)
+                value, lo, hi = math.nan, math.nan, math.nan
+                if n:
+                    value = metrics.aggregate(metric, per)
+                    lo, hi = metrics.bootstrap_ci(metric, per, resamples=BOOTSTRAP_RESAMPLES,
+                                                  seed=BOOTSTRAP_SEED)
+                block["metrics"][metric][key] = _finite(value)
                 block["ci95"][metric][key] = [_finite(lo), _finite(hi)]
                 stored[f"{metric}/{key}"] = per
+        block["calibration"] = _calibration_block(scores, rows, dataset)
         evaluations[subset], instances[subset] = block, stored
     return evaluations, instances
 
 
 def run(cfg: RunConfig, dataset: Dataset | None = None) -> RunOutcome:
-    """Train if needed, evaluate on full and motion-changes, write the record."""
+    """Train if needed, evaluate on every evaluation set of the dataset, write the record."""
     started = time.perf_counter()
     dataset, plugin, predictor = prepare(cfg, dataset)
     checkpoint = trained(cfg, dataset, plugin, predictor)
     scores = score(dataset, predictor, plugin.name, progress=cfg.progress)
     predict_s = scores.predict_s
-    evaluations, instances = evaluation_block(scores.values, dataset)
+    evaluations, instances = evaluation_block(scores, dataset)
     n = evaluations["full"]["n"]
     record = {
         "schema": SCHEMA_VERSION,

@@ -39,7 +39,10 @@ def write_tiny_dataset(
     crop_size: int | None = 16,
     with_keypoints: bool = True,
     name: str = "tiny",
+    subsets: dict[str, list[int]] | None = None,
 ) -> Path:
+    """A small dataset of random walks; ``subsets`` adds evaluation sets: name -> sorted rows
+    of the test split (an empty list gives an empty set)."""
     rng = np.random.default_rng(seed)
     counts = counts or {"train": 64, "val": 16, "test": 48}
     steps = history_steps + future_steps
@@ -72,5 +75,7 @@ def write_tiny_dataset(
         w.write_table("tracks", pd.concat(tracks, ignore_index=True))
         w.write_table("frames", pd.concat(frames, ignore_index=True))
         w.finish(source={"kind": "test", "seed": seed}, builder={}, rate_hz=rate_hz,
-                 history_steps=history_steps, future_steps=future_steps, horizons_s=horizons_s)
+                 history_steps=history_steps, future_steps=future_steps, horizons_s=horizons_s,
+                 subsets={k: (np.asarray(rows, dtype=np.int64), {"kind": "test"})
+                          for k, rows in (subsets or {}).items()})
     return out

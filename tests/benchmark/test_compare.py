@@ -13,15 +13,22 @@ from tests.records import make_record
 N = 50
 
 
-def _store(tmp_path, name, values, *, unimodal, fingerprint="f" * 64, ids=None):
+def _store(tmp_path, name, values, *, unimodal, fingerprint="f" * 64, ids=None,
+           extra: dict[str, slice] | None = None):
+    """A record with per-instance ``values`` on Full, the first 10 on Motion changes, and
+    ``extra`` further sets: name -> the slice of the instances they hold."""
     ids = np.arange(N, dtype=np.int64) if ids is None else ids
     names = ("RMS", "ADE", "FDE") if unimodal else ("predRMS", "minADE", "minFDE", "expRMS")
-    record = make_record(name, {m: [1.0, 1.0, 1.0] for m in names}, fingerprint=fingerprint)
+    extra = extra or {}
+    extra_sets = {s: (len(ids[rows]), {m: [1.0 if len(ids[rows]) else None] * 3 for m in names})
+                  for s, rows in extra.items()}
+    record = make_record(name, {m: [1.0, 1.0, 1.0] for m in names}, fingerprint=fingerprint,
+                         extra_sets=extra_sets)
     per = {f"{m}/{h}": values for m in names for h in ("1.0", "2.0", "3.0")}
+    sets = {"full": slice(None), "motion_changes": slice(0, 10), **extra}
     write_record(record_path(tmp_path, "synthetic", name), record,
-                 {"full": {"instance_id": ids, **per},
-                  "motion_changes": {"instance_id": ids[:10], **{k: v[:10] for k, v in
-                                                                per.items()}}})
+                 {s: {"instance_id": ids[rows], **{k: v[rows] for k, v in per.items()}}
+                  for s, rows in sets.items()})
 
 
 def test_unimodal_stand_ins_and_the_note(tmp_path):
@@ -64,3 +71,31 @@ def test_missing_record_and_unknown_metric_are_clear(tmp_path):
         compare.compare(a, a, metric_names=["minAD"])
     with pytest.raises(ResultError, match="no NLL"):
         compare.compare(a, a, metric_names=["NLL"])
+
+
+def test_a_further_set_is_compared_on_its_own_instances(tmp_path):
+    values = np.arange(N, dtype=float)
+    _store(tmp_path, "a", values + 1.0, unimodal=True, extra={"initiation": slice(20, 30)})
+    _store(tmp_path, "b", values, unimodal=True, extra={"initiation": slice(20, 30)})
+    a, b = (compare.load_side(tmp_path, "synthetic", p, "initiation") for p in "ab")
+    diffs = compare.compare(a, b, metric_names=["ADE"], horizons=[3.0])
+    assert [(d.n, d.value_b, d.difference) for d in diffs] == [(10, pytest.approx(24.5),
+                                                                pytest.approx(1.0))]
+
+
+def test_an_unknown_set_lists_the_sets_the_record_has(tmp_path):
+    _store(tmp_path, "a", np.ones(N), unimodal=True, extra={"initiation": slice(0, 5)})
+    _store(tmp_path, "b", np.ones(N), unimodal=True)
+    with pytest.raises(ResultError, match="did you mean 'initiation'.*full, motion_changes, "
+                                          "initiation$"):
+        compare.load_side(tmp_path, "synthetic", "a", "initiaton")
+    with pytest.raises(ResultError, match="'b'.*no evaluation set 'initiation'; it has full, "
+                                          "motion_changes$"):
+        compare.load_side(tmp_path, "synthetic", "b", "initiation")
+
+
+def test_an_empty_set_is_said_to_be_empty(tmp_path):
+    _store(tmp_path, "a", np.ones(N), unimodal=True, extra={"late_start": slice(0, 0)})
+    with pytest.raises(ResultError, match=r"^evaluation set 'late_start' of dataset "
+                                          r"'synthetic' is empty \(n = 0\)"):
+        compare.load_side(tmp_path, "synthetic", "a", "late_start")

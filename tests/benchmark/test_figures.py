@@ -123,3 +123,47 @@ def test_metrics_figure_refuses_records_without_evaluations(tmp_path: Path) -> N
     with pytest.raises(ValueError, match="no metrics"):
         figures.metrics_figure([{"predictor": {"name": "x"}}], tmp_path / "m.png")
     assert not (tmp_path / "m.png").exists()
+
+
+def _calibration(shift: float) -> dict:
+    confidence = [0.03, 0.15, 0.25, None, 0.45, None, 0.62, None, 0.85, 0.97]
+    return {"horizon": "3.0", "ece": shift,
+            "bins": {"count": [400, 60, 30, 0, 20, 0, 15, 0, 10, 5],
+                     "confidence": confidence,
+                     "accuracy": [None if c is None else max(0.0, c - shift) for c in confidence]}}
+
+
+def _calibrated(name: str, shift: float, sets: tuple[str, ...]) -> dict:
+    record = _record(name, {"predRMS": [0.2, 0.4, 0.7], "minADE": [0.03, 0.08, 0.13]})
+    record["evaluations"]["initiation"] = {"n": 5, "metrics": record["evaluations"]["full"][
+        "metrics"]}
+    for subset in sets:
+        record["evaluations"][subset]["calibration"] = _calibration(shift)
+    return record
+
+
+def test_reliability_figure_has_one_column_per_set_and_is_reproducible(tmp_path: Path) -> None:
+    sets = ("full", "motion_changes", "initiation")
+    records = [RECORDS[0], _calibrated("dipa", 0.1, sets),
+               _calibrated("app_pose", 0.02, sets[:2])]
+    out = figures.reliability_figure(records, tmp_path / "reliability.png")
+    image = _pixels(out)
+    width, height = figures.RELIABILITY_PANEL_IN
+    assert image.shape[:2] == (round(height * figures.DPI), round(3 * width * figures.DPI))
+    tab10 = matplotlib.colormaps["tab10"]
+    # colours as in the metrics figure: app_pose, cv, dipa in name order (cv draws nothing)
+    assert _has_colour(image, tab10(0)[:3], tol=0.05) and _has_colour(image, tab10(2)[:3],
+                                                                       tol=0.05)
+    assert not _has_colour(image, tab10(1)[:3], tol=0.05)
+    again = figures.reliability_figure(records, tmp_path / "again.png")
+    assert again.read_bytes() == out.read_bytes()
+
+
+def test_no_calibrated_record_gives_no_reliability_figure(tmp_path: Path) -> None:
+    assert figures.reliability_figure(RECORDS, tmp_path / "r.png") is None
+    assert not (tmp_path / "r.png").exists()
+
+
+def test_further_sets_get_their_own_line_style() -> None:
+    assert figures._set_styles(("full", "motion_changes", "initiation", "late_start")) == {
+        "full": "-", "motion_changes": "--", "initiation": ":", "late_start": "-."}

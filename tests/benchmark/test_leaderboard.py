@@ -13,7 +13,7 @@ import pytest
 
 from benchmark import leaderboard
 from benchmark.errors import ResultError
-from tests.records import make_record
+from tests.records import calibration_block, make_record
 
 GOLDEN = Path(__file__).resolve().parents[1] / "golden"
 
@@ -58,6 +58,35 @@ def eth_ucy_records() -> list:
     return out
 
 
+def _bins(ece: float, spread: float) -> dict:
+    """A reliability table with pairs in bins 0, 2, 5 and 9, none elsewhere."""
+    count = [30, 0, 10, 0, 0, 8, 0, 0, 0, 2]
+    confidence = [0.02, None, 0.22, None, None, 0.55, None, None, None, 0.93]
+    accuracy = [None if c is None else min(1.0, c + spread) for c in confidence]
+    return calibration_block(ece, count, confidence, accuracy)
+
+
+def three_set_records() -> list:
+    """The records of a dataset built from the synthetic world: Full, Motion changes and
+    Initiation, with the mode-weight calibration of the multimodal predictors (dipa has none
+    on Initiation, as a record that lacks one set's block)."""
+    records = [make_record("cv", {"RMS": [0.20, 0.49, 0.84], "ADE": [0.1, 0.2, 0.3],
+                                  "FDE": [0.2, 0.4, 0.6]},
+                           extra_sets={"initiation": (113, {"RMS": [0.4, 1.1, 2.0],
+                                                            "ADE": [0.2, 0.5, 0.9],
+                                                            "FDE": [0.4, 1.0, 1.9]})})]
+    for name, scale, ece in (("dipa", 1.0, 0.081), ("app_pose", 0.9, 0.0449)):
+        full = {"predRMS": [0.18 * scale, 0.42 * scale, 0.73 * scale],
+                "minADE": [0.03, 0.08, 0.13], "minFDE": [0.06, 0.16, 0.26],
+                "expRMS": [0.2, 0.44, 0.75], "NLL": [-1.78, -0.43, 0.58]}
+        initiation = {m: [2 * v * scale for v in vs] for m, vs in full.items()}
+        calibration = {"full": _bins(ece, 0.05), "motion_changes": _bins(2 * ece, 0.1),
+                       "initiation": None if name == "dipa" else _bins(ece / 2, 0.02)}
+        records.append(make_record(name, full, extra_sets={"initiation": (113, initiation)},
+                                   calibration=calibration))
+    return [(Path(f"/records/synthetic/{r['predictor']['name']}.json"), r) for r in records]
+
+
 def _check_golden(name: str, text: str) -> None:
     path = GOLDEN / name
     if os.environ.get("PEDBENCH_UPDATE_GOLDEN"):
@@ -70,6 +99,49 @@ def test_markdown_and_latex_match_golden_files():
     md, tex, _ = leaderboard.render(paper_like_records() + eth_ucy_records())
     _check_golden("LEADERBOARD.md", md)
     _check_golden("leaderboard.tex", tex)
+
+
+def test_three_evaluation_sets_and_calibration_match_golden_files():
+    md, tex, _ = leaderboard.render(three_set_records())
+    _check_golden("LEADERBOARD-three-sets.md", md)
+    _check_golden("leaderboard-three-sets.tex", tex)
+
+
+def test_columns_follow_the_sets_and_ece_fills_the_last_horizon():
+    table = leaderboard.dataset_table(three_set_records())
+    assert table.sets == ("full", "motion_changes", "initiation")
+    assert table.counts == {"full": 100, "motion_changes": 20, "initiation": 113}
+    ece = table.blocks[-1]
+    assert ece.metric == "ECE" and ece.horizon == "3.0"
+    assert [r.predictor for r in ece.rows] == ["app_pose", "dipa"]  # cv is unimodal
+    app_pose, dipa = (dict(zip(table.columns, r.values, strict=True)) for r in ece.rows)
+    assert app_pose[("full", "3.0")] == 0.0449 and app_pose[("full", "1.0")] is None
+    assert dipa[("initiation", "3.0")] is None
+    assert [r.best[2] for r in ece.rows] == [True, False]  # lower is better
+    md = leaderboard.markdown([table])
+    assert "| ECE | app_pose |  |  | **0.045** |" in md
+    assert "ECE = Σ_b (n_b / N) |acc_b − conf_b|" in md
+
+
+def test_an_empty_set_shows_dashes_and_n_zero():
+    records = [(Path(f"/r/{name}.json"), make_record(
+        name, {"RMS": [0.2, 0.5, 0.8], "ADE": [0.1, 0.2, 0.3], "FDE": [0.2, 0.4, 0.6]},
+        extra_sets={"late_start": (0, {m: [None] * 3 for m in ("RMS", "ADE", "FDE")})}))
+        for name in ("cv", "da")]
+    md, tex, _ = leaderboard.render(records)
+    assert "Late start: n = 0" in md and "Late start 3 s" in md
+    assert ("| RMS | cv | **0.20** | **0.50** | **0.80** | **0.40** | **1.00** | **1.60** "
+            "| — | — | — |") in md
+    assert "{Late start (n = 0)}" in tex and "& -- & -- & --" in tex
+    assert "ECE" not in md  # no multimodal predictor, no calibration block or note
+
+
+@pytest.mark.parametrize(("name", "title"), [("full", "Full"),
+                                             ("motion_changes", "Motion changes"),
+                                             ("initiation", "Initiation"),
+                                             ("late_start", "Late start")])
+def test_set_titles(name, title):
+    assert leaderboard.set_title(name) == title
 
 
 def test_output_does_not_depend_on_record_order():

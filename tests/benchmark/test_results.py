@@ -18,7 +18,7 @@ from benchmark.results import (
     validate_record,
     write_record,
 )
-from tests.records import make_record
+from tests.records import calibration_block, make_record
 
 
 def _instances(n: int = 4) -> dict:
@@ -97,3 +97,53 @@ def test_non_finite_values_are_stored_as_null(tmp_path):
 def test_names_that_are_not_file_names_are_refused(tmp_path):
     with pytest.raises(ResultError, match="file name"):
         record_path(tmp_path, "../etc", "cv")
+
+
+def _three_sets() -> dict:
+    def cal() -> dict:
+        return calibration_block(0.1, [5, 0, 0, 0, 0, 0, 0, 0, 0, 5],
+                                 [0.05] + [None] * 8 + [0.95], [0.0] + [None] * 8 + [1.0])
+
+    return make_record("dipa", {"predRMS": [0.2, 0.5, 0.8]},
+                       extra_sets={"initiation": (7, {"predRMS": [0.3, 0.6, 0.9]}),
+                                   "late_start": (0, {"predRMS": [None, None, None]})},
+                       calibration={"full": cal(), "initiation": cal(), "late_start": None})
+
+
+def test_further_evaluation_sets_and_calibration_are_valid():
+    validate_record(_three_sets(), source="rec.json")
+    validate_record(make_record("dipa", {"predRMS": [0.2, 0.5, 0.8]}), source="old.json")
+
+
+def _bins(r: dict) -> dict:
+    return r["evaluations"]["full"]["calibration"]["bins"]
+
+
+@pytest.mark.parametrize(
+    ("mutate", "message"),
+    [
+        pytest.param(lambda r: r["evaluations"]["initiation"].pop("n"),
+                     "evaluations.initiation.'n' is missing", id="extra-set-no-n"),
+        pytest.param(lambda r: r["evaluations"]["initiation"]["metrics"]["predRMS"].update(
+                     {"1": 0.1}), "horizon key '1'", id="extra-set-bad-horizon"),
+        pytest.param(lambda r: r["evaluations"]["late_start"].update(n=-1), "negative",
+                     id="negative-n"),
+        pytest.param(lambda r: r["evaluations"]["full"].update(calibration=[]), "null or an object",
+                     id="calibration-not-object"),
+        pytest.param(lambda r: r["evaluations"]["full"]["calibration"].update(horizon=3.0),
+                     "horizon is 3.0", id="calibration-horizon"),
+        pytest.param(lambda r: r["evaluations"]["full"]["calibration"].update(ece=1.5),
+                     "ece is 1.5", id="ece-out-of-range"),
+        pytest.param(lambda r: _bins(r)["accuracy"].pop(), "one length", id="ragged-bins"),
+        pytest.param(lambda r: _bins(r)["count"].__setitem__(0, 0.5), "counts",
+                     id="fractional-count"),
+        pytest.param(lambda r: _bins(r)["confidence"].__setitem__(0, "x"), "fractions or null",
+                     id="non-numeric-confidence"),
+    ],
+)
+def test_bad_further_sets_and_calibration_are_refused(mutate, message):
+    record = _three_sets()
+    mutate(record)
+    with pytest.raises(ResultError, match="rec.json") as info:
+        validate_record(record, source="rec.json")
+    assert message in str(info.value)

@@ -12,7 +12,7 @@ from benchmark import checkpoints, registry, runner
 from benchmark.data.format import open_dataset
 from benchmark.protocol import Forecast, ForecastError, History
 from benchmark.registry import PluginInfo
-from benchmark.results import read_instances, read_record
+from benchmark.results import evaluation_sets, read_instances, read_record
 from tests.helpers import write_tiny_dataset
 
 PLUGIN = PluginInfo(name="fake", value="tests:Fake", distribution="fake-dist", version="9.9")
@@ -173,3 +173,78 @@ def test_horizons_come_from_the_manifest(tmp_path):
         horizons_s=(1.6, 3.2, 4.8)))
     record = _run(eth_like, tmp_path, predictor="cv").record
     assert list(record["evaluations"]["full"]["metrics"]["ADE"]) == ["1.6", "3.2", "4.8"]
+
+
+class TwoModes:
+    """Constant velocity with weight 0.8 and a mode 100 m away with weight 0.2: the first
+    mode is always the closest, so bin 8 has accuracy 1, bin 2 accuracy 0, ECE = 0.2."""
+
+    inputs = frozenset({"positions"})
+
+    def predict(self, history: History) -> Forecast:
+        b, t = history.batch_size, len(history.future_timestamps)
+        velocity = history.positions[:, -1] - history.positions[:, -2]
+        steps = np.arange(1, t + 1)[None, :, None]
+        cv = history.positions[:, None, -1] + steps * velocity[:, None]
+        means = np.stack([cv, cv + 100.0], axis=1)
+        return Forecast(means=means, covariances=None,
+                        weights=np.tile([0.8, 0.2], (b, 1)))
+
+
+@pytest.fixture()
+def with_sets(tmp_path: Path):
+    """Test rows 0-9 form ``initiation``; ``late_start`` is declared but empty."""
+    return open_dataset(write_tiny_dataset(
+        tmp_path / "sets", crop_size=None, with_keypoints=False,
+        subsets={"initiation": list(range(10)), "late_start": []}))
+
+
+def test_every_declared_set_is_scored_and_an_empty_one_is_null(with_sets, tmp_path):
+    outcome = _run(with_sets, tmp_path, predictor="cv")
+    record = read_record(outcome.path)
+    evaluations = record["evaluations"]
+    assert list(outcome.record["evaluations"]) == ["full", "motion_changes", "initiation",
+                                                   "late_start"]
+    # the JSON file sorts keys; readers put them back in table order
+    assert evaluation_sets(record) == tuple(outcome.record["evaluations"])
+    assert evaluations["initiation"]["n"] == 10
+    values = read_instances(outcome.path, record)
+    np.testing.assert_array_equal(values["initiation"]["instance_id"],
+                                  with_sets.split("test").instance_ids[:10])
+    assert evaluations["initiation"]["metrics"]["RMS"]["3.0"] == pytest.approx(
+        np.sqrt(values["full"]["RMS/3.0"][:10].mean()))
+    empty = evaluations["late_start"]
+    assert empty["n"] == 0
+    assert all(v is None for by_h in empty["metrics"].values() for v in by_h.values())
+    assert all(ci == [None, None] for by_h in empty["ci95"].values() for ci in by_h.values())
+    assert values["late_start"]["RMS/3.0"].shape == (0,)
+    assert all(block["calibration"] is None for block in evaluations.values())  # unimodal
+
+
+def test_calibration_of_mode_weights_per_evaluation_set(with_sets, tmp_path, monkeypatch):
+    monkeypatch.setattr(registry, "create", lambda *a, **k: (PLUGIN, TwoModes()))
+    record = read_record(_run(with_sets, tmp_path).path)
+    full = record["evaluations"]["full"]["calibration"]
+    n = record["evaluations"]["full"]["n"]
+    assert full["horizon"] == "3.0"
+    assert full["ece"] == pytest.approx(0.2)
+    assert full["bins"]["count"] == [0, 0, n, 0, 0, 0, 0, 0, n, 0]
+    assert full["bins"]["confidence"][8] == pytest.approx(0.8)
+    assert full["bins"]["accuracy"][8] == 1.0 and full["bins"]["accuracy"][2] == 0.0
+    assert full["bins"]["accuracy"][0] is None  # an empty bin
+    initiation = record["evaluations"]["initiation"]["calibration"]
+    assert initiation["bins"]["count"][8] == 10 and initiation["ece"] == pytest.approx(0.2)
+    empty = record["evaluations"]["late_start"]["calibration"]
+    assert empty["ece"] is None and empty["bins"]["count"] == [0] * 10
+
+
+def test_closest_mode_is_taken_at_the_last_horizon_of_the_manifest(tmp_path, monkeypatch):
+    eth_like = open_dataset(write_tiny_dataset(
+        tmp_path / "eth", crop_size=None, history_steps=8, future_steps=12, rate_hz=2.5,
+        horizons_s=(1.6, 3.2, 4.8)))
+    monkeypatch.setattr(registry, "create", lambda *a, **k: (PLUGIN, TwoModes()))
+    scores = runner.score(eth_like, TwoModes(), "two", progress=False)
+    assert scores.weights.shape == (len(eth_like.split("test")), 2)
+    assert (scores.closest == 0).all()
+    record = _run(eth_like, tmp_path).record
+    assert record["evaluations"]["full"]["calibration"]["horizon"] == "4.8"
