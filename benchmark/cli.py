@@ -246,7 +246,7 @@ def cmd_build(args: argparse.Namespace) -> int:
         dataset = build(Path(args.dataroot), args.version, Path(args.out), anchor=args.anchor,
                         stride=args.stride, crop_size=args.crop_size, workers=args.workers,
                         seed=args.seed, name=args.name, progress=not args.no_progress,
-                        **thresholds)
+                        pose_backend=args.pose, **thresholds)
         print(f"{dataset.path} (fingerprint {dataset.fingerprint[:12]})")
         return 0
     from benchmark.data import eth_ucy
@@ -279,6 +279,27 @@ def cmd_verify(args: argparse.Namespace) -> int:
         return 1
     print(f"{dataset.path}: all {len(dataset.manifest['files'])} files match the manifest "
           f"(fingerprint {dataset.fingerprint})")
+    return 0
+
+
+def cmd_keypoints(args: argparse.Namespace) -> int:
+    from benchmark import paths as pb_paths
+    from benchmark.data.catalog import resolve_dataset
+    from benchmark.data.keypoints import add_keypoints
+    from benchmark.pose import check_backend
+
+    check_backend(args.pose)
+    dataset = resolve_dataset(args.dataset, progress=not args.no_progress)
+    dataroot = Path(args.dataroot) if args.dataroot else None
+    if dataroot is None and args.pose == "oracle" and dataset.path == \
+            pb_paths.datasets_dir() / pb_paths.DEFAULT_DATASET:
+        dataroot = pb_paths.dataroots_dir() / pb_paths.DEFAULT_DATASET
+    dataset = add_keypoints(dataset, args.pose, dataroot=dataroot,
+                            progress=not args.no_progress)
+    entry = dataset.manifest["keypoints"]
+    print(f"{dataset.path}: keypoints from {entry['backend']} ({entry['version']}), "
+          f"{entry['crops_without_person']} crops without a person "
+          f"(fingerprint {dataset.fingerprint[:12]})")
     return 0
 
 
@@ -420,6 +441,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="least share of the box area on the image (default 0.5)")
     b.add_argument("--min-depth-m", type=float,
                    help="every box corner at least this far in front of the camera (default 0.1)")
+    b.add_argument("--pose", choices=["oracle", "blazepose"],
+                   help="fill keypoints.npy with this pose backend (oracle: the synthetic "
+                   "world's true joints; blazepose: needs pedbench[pose])")
     _add_global_flags(b)
     b.set_defaults(func=cmd_build)
     b = bsub.add_parser("eth-ucy", help="ETH/UCY (Social-GAN text format), one fold or all")
@@ -439,6 +463,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dataset", nargs="?", help="dataset folder or name (default: synthetic)")
     _add_global_flags(p)
     p.set_defaults(func=cmd_verify)
+
+    p = sub.add_parser("keypoints", help="add pose keypoints to a built dataset (no image "
+                       "is decoded again; resumable)")
+    p.add_argument("dataset", nargs="?", help="dataset folder or name (default: synthetic)")
+    p.add_argument("--pose", required=True, choices=["oracle", "blazepose"])
+    p.add_argument("--dataroot", help="the synthetic dataroot the dataset was built from "
+                   "(oracle; default for the embedded dataset)")
+    _add_global_flags(p)
+    p.set_defaults(func=cmd_keypoints)
 
     p = sub.add_parser("info", help="counts per split and subset, source, options")
     p.add_argument("dataset", nargs="?", help="dataset folder or name (default: synthetic)")
