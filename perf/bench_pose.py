@@ -55,15 +55,19 @@ def make_crops(count: int, size: int, seed: int = 0) -> tuple[np.ndarray, str]:
     return np.stack(crops), f"{len(PEOPLE)} people of {PEOPLE_DIR.name}/, jittered boxes"
 
 
-def best_rate(repeats: int, count: int, call) -> float:
-    """Items per second of the best of ``repeats`` timed calls (after one warm-up call)."""
+def best_rate(repeats: int, count: int, call) -> tuple[float, float]:
+    """Items per second of the best of ``repeats`` timed calls (after one warm-up call), and
+    the process CPU milliseconds per item of that call (on shared cores the CPU time is less
+    disturbed by other processes than the wall time)."""
     call()
-    best = float("inf")
+    best, cpu = float("inf"), float("inf")
     for _ in range(repeats):
-        began = time.perf_counter()
+        began, began_cpu = time.perf_counter(), time.process_time()
         call()
-        best = min(best, time.perf_counter() - began)
-    return count / best
+        wall = time.perf_counter() - began
+        if wall < best:
+            best, cpu = wall, time.process_time() - began_cpu
+    return count / best, 1e3 * cpu / count
 
 
 def model_only(backend: blazepose.BlazePose, count: int):
@@ -105,10 +109,11 @@ def main(argv: list[str] | None = None) -> None:
     print(f"backend: {backend.version}")
     print(f"crops: {len(crops)} x {args.size}x{args.size} ({source}; person found in "
           f"{found:.0%}), best of {args.repeats}")
-    print(f"blazepose estimate: 1 thread {rates[1]:.0f} crops/s, 2 threads {rates[2]:.0f} "
-          f"crops/s (model alone: {rates[1, 'model']:.0f} / {rates[2, 'model']:.0f} per s); "
+    (r1, c1), (r2, c2) = rates[1], rates[2]
+    (m1, _), (m2, _) = rates[1, "model"], rates[2, "model"]
+    print(f"blazepose estimate: 1 thread {r1:.0f} crops/s ({c1:.1f} CPU ms/crop), 2 threads "
+          f"{r2:.0f} crops/s ({c2:.1f} CPU ms/crop); model alone {m1:.0f} / {m2:.0f} per s; "
           f"target >= 100 crops/s on 2 cores")
-
 
 if __name__ == "__main__":
     main()

@@ -172,29 +172,32 @@ class BlazePose:
             cv2.warpAffine(crops[i], warp, (INPUT_SIZE, INPUT_SIZE), dst=pixels[i],
                            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                            borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        self._interpreter.set_tensor(self._input, pixels.astype(np.float32) * (1 / 255))
+        self._interpreter.set_tensor(
+            self._input, np.multiply(pixels, np.float32(1 / 255), dtype=np.float32))
         self._interpreter.invoke()
-        keep = list(COCO_FROM_BLAZEPOSE)
+        keep = np.array(COCO_FROM_BLAZEPOSE)
         landmarks = self._interpreter.get_tensor(self._landmarks).reshape(n, 39, 5)[:, keep]
         presence = self._interpreter.get_tensor(self._presence).reshape(n)
-        heatmap = self._interpreter.get_tensor(self._heatmap)[..., keep]
+        heatmap = self._interpreter.get_tensor(self._heatmap)
 
-        xy = _refine(landmarks[..., :2] / INPUT_SIZE, heatmap)
+        xy = _refine(landmarks[..., :2] / INPUT_SIZE, heatmap, keep)
         xy = (1 - CENTRE) / 2 + CENTRE * xy  # model input [0, 1] -> whole crop [0, 1]
         score = presence[:, None] * _sigmoid(landmarks[..., 3])
         inside = np.all((xy >= 0) & (xy <= 1), axis=-1)
         score = np.where(inside, score, 0)
         result = np.concatenate([np.clip(xy, 0, 1), score[..., None]], axis=-1)
-        finite = (np.isfinite(landmarks).all(axis=(1, 2)) & np.isfinite(presence)
-                  & np.isfinite(heatmap).all(axis=(1, 2, 3)))
+        finite = np.isfinite(landmarks).all(axis=(1, 2)) & np.isfinite(presence)
+        finite &= np.isfinite(xy).all(axis=(1, 2))  # also NaN in a heatmap window
         person = finite & (presence >= PRESENCE_THRESHOLD)
         return np.where(person[:, None, None], np.nan_to_num(result), 0).astype(np.float32)
 
 
-def _refine(xy: NDArray[np.float32], heatmap: NDArray[np.float32]) -> NDArray[np.float32]:
+def _refine(xy: NDArray[np.float32], heatmap: NDArray[np.float32],
+            channels: NDArray[np.int64]) -> NDArray[np.float32]:
     """mediapipe's RefineLandmarksFromHeatmapCalculator, vectorised: (n, k, 2) landmarks in
-    [0, 1] model input coordinates, (n, H, W, k) heatmap logits -> refined (n, k, 2)."""
-    n, height, width, k = heatmap.shape
+    [0, 1] model input coordinates, the (n, H, W, C) heatmap logits and the k heatmap channels
+    of the landmarks -> refined (n, k, 2)."""
+    n, height, width, _ = heatmap.shape
     half = (HEATMAP_KERNEL - 1) // 2
     with np.errstate(invalid="ignore"):
         col = np.trunc(np.nan_to_num(xy[..., 0]) * width)  # C++ int(): towards zero
@@ -202,17 +205,17 @@ def _refine(xy: NDArray[np.float32], heatmap: NDArray[np.float32]) -> NDArray[np
     inside = (col >= 0) & (col < width) & (row >= 0) & (row < height)
     col = np.where(inside, col, 0).astype(np.int64)
     row = np.where(inside, row, 0).astype(np.int64)
-    # -inf logits (weight 0) around the map: the window shrinks at the edges as in mediapipe.
-    padded = np.pad(heatmap, ((0, 0), (half, half), (half, half), (0, 0)),
-                    constant_values=-np.inf)
-    offsets = np.arange(HEATMAP_KERNEL)
-    rows = row[..., None, None] + offsets[:, None]  # (n, k, K, 1), padded coordinates
+    offsets = np.arange(-half, half + 1)
+    rows = row[..., None, None] + offsets[:, None]  # (n, k, K, 1)
     cols = col[..., None, None] + offsets[None, :]  # (n, k, 1, K)
-    weight = _sigmoid(padded[np.arange(n)[:, None, None, None], rows, cols,
-                             np.arange(k)[None, :, None, None]])  # (n, k, K, K)
+    logits = heatmap[np.arange(n)[:, None, None, None], np.clip(rows, 0, height - 1),
+                     np.clip(cols, 0, width - 1), channels[None, :, None, None]]
+    # Weight 0 off the map: the window shrinks at the edges as in mediapipe.
+    on_map = (rows >= 0) & (rows < height) & (cols >= 0) & (cols < width)
+    weight = np.where(on_map, _sigmoid(logits), 0)  # (n, k, K, K)
     total = weight.sum(axis=(2, 3))
     with np.errstate(invalid="ignore", divide="ignore"):
-        x = (weight * (cols - half)).sum(axis=(2, 3)) / total / width
-        y = (weight * (rows - half)).sum(axis=(2, 3)) / total / height
-    use = inside & (weight.max(axis=(2, 3)) >= HEATMAP_MIN_CONFIDENCE) & (total > 0)
+        x = (weight * cols).sum(axis=(2, 3)) / total / width
+        y = (weight * rows).sum(axis=(2, 3)) / total / height
+    use = inside & ~(weight.max(axis=(2, 3)) < HEATMAP_MIN_CONFIDENCE) & ~(total <= 0)
     return np.where(use[..., None], np.stack([x, y], axis=-1), xy).astype(np.float32)

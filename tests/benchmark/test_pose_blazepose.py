@@ -116,6 +116,34 @@ def test_deterministic_across_calls_batches_and_threads(
     np.testing.assert_array_equal(BlazePose(threads=1).estimate(crops), keypoints)
 
 
+class _NaNOutputs:
+    """The real interpreter, with NaN landmarks for crop 0 and a NaN nose heatmap for crop 1."""
+
+    def __init__(self, real: object, landmarks: int, heatmap: int) -> None:
+        self._real, self._landmarks, self._heatmap = real, landmarks, heatmap
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self._real, name)
+
+    def get_tensor(self, index: int) -> np.ndarray:
+        out = self._real.get_tensor(index).copy()
+        if index == self._landmarks:
+            out[0] = np.nan
+        if index == self._heatmap:
+            out[1, ..., 0] = np.nan
+        return out
+
+
+def test_non_finite_model_output_gives_zero_rows(
+        people: tuple[np.ndarray, np.ndarray], keypoints: np.ndarray) -> None:
+    backend = BlazePose(threads=1)
+    backend._interpreter = _NaNOutputs(backend._interpreter, backend._landmarks,
+                                       backend._heatmap)
+    out = backend.estimate(people[0][:3])
+    assert (out[:2] == 0).all()
+    np.testing.assert_array_equal(out[2], keypoints[2])
+
+
 def test_version_names_model_and_interpreter(blazepose: BlazePose) -> None:
     assert blazepose.name == "blazepose"
     assert "pose_landmark_full" in blazepose.version
