@@ -273,7 +273,7 @@ def _plan_initiation(ctx: SceneContext, rng: np.random.Generator, child: bool) -
                 phase0=np.pi / 2, initiations=((t_cue, onset),))
 
 
-STOP_AND_GO_MAX_STARTS = 5
+STOP_AND_GO_MAX_STARTS = 6
 
 
 def _plan_stop_and_go(ctx: SceneContext, rng: np.random.Generator, child: bool) -> Plan | None:
@@ -298,7 +298,7 @@ def _plan_stop_and_go(ctx: SceneContext, rng: np.random.Generator, child: bool) 
         accel = rng.uniform(0.8, 1.4)
         stopped += smoothstep((g - stop) / slow) - smoothstep((g - onset) / accel)
         initiations.append((onset - lead, onset))
-        stop = onset + accel + rng.uniform(1.0, 2.5)  # walk, then the next stop
+        stop = onset + accel + rng.uniform(0.8, 2.0)  # walk, then the next stop
         slow = rng.uniform(0.8, 1.4)
         onset = float(g[np.argmin(np.abs(g - (stop + slow + lead + rng.uniform(0.3, 1.5))))])
     speed = s.speed * (1.0 - stopped)

@@ -43,12 +43,12 @@ class SynthConfig:
     child_fraction: float = 0.1
     behaviour_weights: tuple[tuple[str, float], ...] = (
         ("standing", 0.06),
-        ("walking", 0.10),
+        ("walking", 0.07),
         ("turning", 0.07),
         ("stopping", 0.06),
         ("crossing", 0.09),
         ("initiation", 0.20),
-        ("stop_and_go", 0.42),
+        ("stop_and_go", 0.45),
     )
     annotation_range_m: float = 40.0
     render_range_m: float = 70.0
