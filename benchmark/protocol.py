@@ -124,6 +124,12 @@ class TrainingSplit(Protocol):
         """Yield (history, future) pairs; future is (B, T, 2) world metres."""
         ...
 
+    def crop_table(self) -> tuple[NDArrayI64, NDArrayU8]:
+        """(N, H) row of each history frame's crop, and the (M, S, S, 3) RGB crop array those
+        rows index (a memory map). Overlapping windows share crops: a predictor that encodes
+        images can read and encode each distinct crop once."""
+        ...
+
 
 @runtime_checkable
 class TrainablePredictor(Predictor, Protocol):

@@ -70,9 +70,15 @@ def prepare(cfg: RunConfig, dataset: Dataset | None = None):
     plugin, predictor = registry.create(cfg.predictor, cfg.config, builtin_only=cfg.builtin_only)
     missing = set(predictor.inputs) - set(dataset.available_inputs())
     if missing:
+        hint = ""
+        if "keypoints" in missing and dataset.has_crops:
+            hint = (f"; add them with 'pedbench keypoints {dataset.path} --pose oracle' "
+                    "(synthetic data) or '--pose blazepose'")
+        elif "views" in missing and dataset.has_crops:
+            hint = "; rebuild the dataset with this pedbench, or pass --config views=false"
         raise SkipPredictor(
             f"predictor {plugin.name!r} needs {', '.join(sorted(missing))}, which dataset "
-            f"{dataset.name!r} does not have"
+            f"{dataset.name!r} does not have{hint}"
         )
     return dataset, plugin, predictor
 

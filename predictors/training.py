@@ -166,8 +166,12 @@ def seeded(seed: int, threads: int | None = None) -> Iterator[None]:
     On CUDA, deterministic algorithms only warn: GPU runs are not promised bit-identical.
     """
     previous = (torch.are_deterministic_algorithms_enabled(),
-                torch.is_deterministic_algorithms_warn_only_enabled(), torch.get_rng_state())
+                torch.is_deterministic_algorithms_warn_only_enabled(), torch.get_rng_state(),
+                torch.utils.deterministic.fill_uninitialized_memory)
     torch.use_deterministic_algorithms(True, warn_only=torch.cuda.is_available())
+    # Deterministic mode also fills every new tensor with NaN (a debugging aid): a fifth of
+    # a CNN training step on the CPU, and nothing our code reads before writing.
+    torch.utils.deterministic.fill_uninitialized_memory = False
     torch.manual_seed(seed)
     try:
         with torch_threads(threads):
@@ -175,6 +179,7 @@ def seeded(seed: int, threads: int | None = None) -> Iterator[None]:
     finally:
         torch.use_deterministic_algorithms(previous[0], warn_only=previous[1])
         torch.set_rng_state(previous[2])
+        torch.utils.deterministic.fill_uninitialized_memory = previous[3]
 
 
 def train_model(

@@ -40,9 +40,11 @@ def write_tiny_dataset(
     with_keypoints: bool = True,
     name: str = "tiny",
     subsets: dict[str, list[int]] | None = None,
+    with_views: bool = True,
 ) -> Path:
     """A small dataset of random walks; ``subsets`` adds evaluation sets: name -> sorted rows
-    of the test split (an empty list gives an empty set)."""
+    of the test split (an empty list gives an empty set); with crops, ``with_views`` adds
+    random camera views (positions within 30 m, any bearing)."""
     rng = np.random.default_rng(seed)
     counts = counts or {"train": 64, "val": 16, "test": 48}
     steps = history_steps + future_steps
@@ -74,8 +76,12 @@ def write_tiny_dataset(
             next_instance += n
         w.write_table("tracks", pd.concat(tracks, ignore_index=True))
         w.write_table("frames", pd.concat(frames, ignore_index=True))
+        views = None
+        if crop_size is not None and with_views:
+            views = np.concatenate([rng.uniform(-30, 30, size=(w.num_crops, 2)),
+                                    rng.uniform(-np.pi, np.pi, size=(w.num_crops, 1))], axis=1)
         w.finish(source={"kind": "test", "seed": seed}, builder={}, rate_hz=rate_hz,
                  history_steps=history_steps, future_steps=future_steps, horizons_s=horizons_s,
-                 subsets={k: (np.asarray(rows, dtype=np.int64), {"kind": "test"})
+                 views=views, subsets={k: (np.asarray(rows, dtype=np.int64), {"kind": "test"})
                           for k, rows in (subsets or {}).items()})
     return out

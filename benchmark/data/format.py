@@ -540,6 +540,11 @@ class Split:
     def __len__(self) -> int:
         return len(self.instance_ids)
 
+    def crop_table(self) -> tuple[NDArrayI64, np.ndarray]:
+        """(N, H) crop rows of the split's history frames and the dataset's crops memory map
+        (:class:`benchmark.protocol.TrainingSplit`)."""
+        return self.crop_index, self.dataset.crops
+
     def subset(self, rows: NDArrayI64) -> Split:
         """A view of some rows of this split, in the order given."""
         rows = np.asarray(rows, dtype=np.int64)

@@ -106,7 +106,10 @@ def test_translating_the_history_translates_the_forecast(prepared: Prepared) -> 
     if getattr(prepared.predictor, "translation_equivariant", True) is False:
         pytest.skip(f"predictor {prepared.name!r} declares translation_equivariant = False")
     history = batch(prepared)
-    moved = dataclasses.replace(history, positions=history.positions + OFFSET_M)
+    views = history.views
+    if views is not None:  # the cameras move with the world
+        views = views + np.array([*OFFSET_M, 0.0])
+    moved = dataclasses.replace(history, positions=history.positions + OFFSET_M, views=views)
     base, shifted = prepared.predictor.predict(history), prepared.predictor.predict(moved)
     np.testing.assert_allclose(shifted.means, base.means + OFFSET_M, rtol=1e-6, atol=0)
     np.testing.assert_allclose(shifted.weights, base.weights, rtol=1e-5, atol=1e-6)

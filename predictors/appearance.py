@@ -1,0 +1,280 @@
+"""What the appearance predictors (``app_pose``, ``app_net``) share: options, the viewing
+geometry features, the network that joins per-frame appearance to DiPA, and the predictor
+skeleton (fit, predict, save, load).
+
+Architecture (DESIGN §7; the paper's App-net/App-pose): per history frame an appearance
+vector (pose keypoints, or a CNN encoding of the crop) and, by default, the frame's viewing
+geometry; temporal convolutions across the H frames (:class:`TrajectoryEncoder`, the same
+block DiPA uses for positions) flatten them into ``appearance_features`` values, which are
+concatenated with DiPA's trajectory encoding and decoded by DiPA's mixture decoder. Training
+is DiPA's: the same loss (:class:`predictors.dipa.MixtureObjective`) and loop.
+
+Viewing geometry (``views=true``, the default): a crop shows which way a person faces in the
+image; the camera's bearing turns that into a world direction. Each frame gets four
+channels, all in the instance's agent frame (so they rotate with the trajectory input):
+cos and sin of the bearing of the camera's ray through the crop centre, and the camera's
+position relative to the pedestrian at t0 divided by :data:`VIEW_DISTANCE_SCALE_M`.
+``views=false`` drops them (and the ``views`` input), so their effect can be measured.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from benchmark.protocol import Forecast, History, NDArrayF64, TrainingSplit
+from predictors import frames
+from predictors.checkpoints import (
+    CheckpointError,
+    TimeGrid,
+    config_differences,
+    load_checkpoint,
+    save_checkpoint,
+)
+from predictors.dipa import (
+    AgentFrames,
+    ConfigError,
+    DiPA,
+    DiPAConfig,
+    DiPANetwork,
+    MixtureObjective,
+    _coerce,
+)
+from predictors.layers import MixtureOutput, TrajectoryEncoder
+from predictors.training import TrainingError
+
+#: Camera positions are given to the network in units of this many metres.
+VIEW_DISTANCE_SCALE_M = 20.0
+#: Channels of :func:`view_features`.
+VIEW_CHANNELS = 4
+CHECKPOINT_FORMAT = 1
+
+
+@dataclass(frozen=True)
+class AppearanceOptions:
+    """The options an appearance predictor adds to :class:`DiPAConfig`.
+
+    ``views``: use the viewing geometry (see the module docstring). The appearance branch:
+    ``appearance_layers`` temporal convolutions of ``appearance_channels`` channels (kernel 3)
+    over the H frames, flattened into ``appearance_features`` values.
+    """
+
+    views: bool = True
+    appearance_channels: int = 64
+    appearance_layers: int = 2
+    appearance_features: int = 64
+
+
+def split_options(options: Mapping[str, Any], extra: type, predictor: str
+                  ) -> tuple[DiPAConfig, Any]:
+    """(DiPA config, ``extra`` dataclass) from one option mapping; unknown names and bad
+    values raise :class:`ConfigError` naming them."""
+    dipa_names = {f.name for f in fields(DiPAConfig)}
+    extra_fields = {f.name: f for f in fields(extra)}
+    unknown = sorted(set(options) - dipa_names - set(extra_fields))
+    if unknown:
+        raise ConfigError(f"predictor {predictor!r} has no option {', '.join(unknown)}; its "
+                          f"options are {', '.join([*extra_fields, *sorted(dipa_names)])}")
+    dipa = DiPAConfig.from_options({k: v for k, v in options.items() if k in dipa_names},
+                                   predictor)
+    values = {}
+    for name, value in options.items():
+        if name in extra_fields:
+            values[name] = _coerce_any(predictor, name, value, extra_fields[name].type)
+    own = extra(**values)
+    for name, field in extra_fields.items():
+        value = getattr(own, name)
+        # Counts of epochs may be 0 (a stage left out); sizes must be positive.
+        lowest = 0 if name.endswith("_epochs") else 1
+        if field.type == "int" and value < lowest:
+            raise ConfigError(f"predictor {predictor!r}: option {name}={value!r} must be at "
+                              f"least {lowest}")
+    return dipa, own
+
+
+def _coerce_any(predictor: str, name: str, value: Any, kind: str) -> Any:
+    if kind == "bool":
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "false"):
+            return value.lower() == "true"
+        raise ConfigError(f"predictor {predictor!r}: option {name} needs true or false")
+    if kind in ("str", "str | None"):
+        if value is None or isinstance(value, str):
+            return value
+        raise ConfigError(f"predictor {predictor!r}: option {name} needs a string")
+    return _coerce(predictor, name, value, kind)
+
+
+def view_features(views: NDArrayF64, agent: AgentFrames) -> NDArrayF64:
+    """(B, H, 4) per-frame viewing geometry in each agent frame: cos and sin of the ray's
+    bearing, and the camera's x, y relative to the t0 position / VIEW_DISTANCE_SCALE_M.
+
+    Args:
+        views: (B, H, 3) camera x, y (world m) and world bearing (rad) per frame.
+        agent: the instances' agent frames.
+    """
+    theta = np.arctan2(agent.rotation[:, 1, 0], agent.rotation[:, 0, 0])
+    relative = views[..., 2] - theta[:, None]
+    camera = frames.to_agent(np.asarray(views[..., :2], dtype=np.float64), agent.origin,
+                             agent.rotation) / VIEW_DISTANCE_SCALE_M
+    return np.concatenate([np.cos(relative)[..., None], np.sin(relative)[..., None], camera],
+                          axis=-1)
+
+
+class AppearanceNetwork(nn.Module):
+    """DiPA with a per-frame appearance branch.
+
+    Args:
+        dipa: DiPA's sizes.
+        grid: the time grid.
+        frame_channels: channels of the per-frame appearance input (after any image encoder).
+        options: the appearance branch's sizes.
+        frame_encoder: turns the raw per-frame inputs into (B, H, frame_channels) features
+            (None: the inputs already are those features).
+    """
+
+    def __init__(self, dipa: DiPAConfig, grid: TimeGrid, frame_channels: int,
+                 options: AppearanceOptions, frame_encoder: nn.Module | None = None) -> None:
+        super().__init__()
+        channels = frame_channels + (VIEW_CHANNELS if options.views else 0)
+        self.frame_encoder = frame_encoder
+        self.appearance = TrajectoryEncoder(grid.history_steps, channels,
+                                            options.appearance_channels,
+                                            options.appearance_layers,
+                                            options.appearance_features)
+        self.dipa = DiPANetwork(dipa, grid, extra_features=options.appearance_features)
+
+    def forward(self, motion: Tensor, *appearance: Tensor) -> MixtureOutput:
+        """Mixture in the agent frame from (B, H, 4) motion features and the appearance
+        inputs: the frame encoder's inputs, then (B, H, 4) view features when used."""
+        if self.frame_encoder is None:
+            per_frame = appearance[0]
+            rest = appearance[1:]
+        else:
+            per_frame, rest = self.frame_encoder(*appearance)
+        if rest:
+            per_frame = torch.cat([per_frame, rest[0]], dim=-1)
+        return self.dipa(motion, self.appearance(per_frame))
+
+
+class AppearancePredictor:
+    """Fit, predict and checkpoints of an appearance predictor; subclasses say which inputs
+    they read and how per-frame features are made (:meth:`frame_inputs`)."""
+
+    name = "appearance"
+    #: The appearance input besides positions and views.
+    appearance_input = ""
+    #: Dataclass of the predictor's own options.
+    options_type: type = AppearanceOptions
+
+    def __init__(self, *, device: str | None = None, threads: int = 1, **options: Any) -> None:
+        self.settings, self.options = split_options(options, self.options_type, self.name)
+        self.config: dict[str, Any] = {**asdict(self.settings), **asdict(self.options)}
+        self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+        self.threads = _coerce(self.name, "threads", threads, "int")
+        if self.threads < 1:
+            raise ConfigError(f"predictor {self.name!r}: threads must be at least 1")
+        wanted = {"positions", self.appearance_input}
+        if self.options.views:
+            wanted.add("views")
+        self.inputs = frozenset(wanted)
+        self.network: AppearanceNetwork | None = None
+        self.grid: TimeGrid | None = None
+        self.training: dict[str, Any] = {}
+
+    # --- what subclasses provide ----------------------------------------------------------
+    def build_network(self, grid: TimeGrid) -> AppearanceNetwork:
+        raise NotImplementedError
+
+    def frame_inputs(self, history: History, agent: AgentFrames) -> tuple[Tensor, ...]:
+        """The appearance inputs of the network (after motion) for one batch."""
+        raise NotImplementedError
+
+    # --- shared pieces --------------------------------------------------------------------
+    def view_tensor(self, history: History, agent: AgentFrames) -> tuple[Tensor, ...]:
+        if not self.options.views:
+            return ()
+        return (self._tensor(view_features(history.views, agent)),)
+
+    def _tensor(self, array: np.ndarray) -> Tensor:
+        return torch.as_tensor(np.asarray(array, dtype=np.float32), device=self.device)
+
+    def _check_splits(self, train: TrainingSplit, val: TrainingSplit) -> TimeGrid:
+        return DiPA._check_splits(self, train, val)  # same rules as DiPA
+
+    def _require_trained(self) -> tuple[AppearanceNetwork, TimeGrid]:
+        if self.network is None or self.grid is None:
+            raise CheckpointError(f"predictor {self.name!r} has no weights yet; call fit() or "
+                                  "load() first (pedbench train does this)")
+        return self.network, self.grid
+
+    def objective(self) -> MixtureObjective:
+        return MixtureObjective(self.settings.schedule())
+
+    def predict(self, history: History) -> Forecast:
+        """K-mode Gaussian-mixture forecast of every instance in ``history``."""
+        network, grid = self._require_trained()
+        grid.check(history, self.name)
+        agent = AgentFrames.of(history.positions, history.timestamps, self.settings)
+        from predictors.training import torch_threads
+
+        with torch_threads(self.threads), torch.inference_mode():
+            output = network(self._tensor(agent.motion), *self.frame_inputs(history, agent))
+        return agent.forecast(output)
+
+    def save(self, directory: Path) -> None:
+        """Write ``model.pt`` (state_dict) and ``config.json`` into ``directory``."""
+        network, grid = self._require_trained()
+        save_checkpoint(Path(directory), network, {
+            "predictor": self.name, "format": CHECKPOINT_FORMAT, "config": self.config,
+            "grid": grid.to_json(), "training": self.training,
+        })
+
+    def load(self, directory: Path) -> None:
+        """Read a checkpoint written by :meth:`save` with the same :attr:`config`."""
+        state, payload = load_checkpoint(Path(directory))
+        if payload.get("predictor") != self.name or payload.get("format") != CHECKPOINT_FORMAT:
+            raise CheckpointError(f"{directory} holds no {self.name!r} checkpoint of format "
+                                  f"{CHECKPOINT_FORMAT}; train the predictor again")
+        differences = config_differences(payload.get("config", {}), self.config)
+        if differences:
+            raise CheckpointError(f"{directory} was trained with another config "
+                                  f"({'; '.join(differences)}); train again with this config")
+        grid = TimeGrid.from_json(payload["grid"])
+        network = self.build_network(grid)
+        try:
+            network.load_state_dict(state)
+        except RuntimeError as exc:
+            raise CheckpointError(f"{directory}: weights do not fit the network ({exc}); "
+                                  "train again") from None
+        self.network, self.grid = network.to(self.device).eval(), grid
+        self.training = dict(payload.get("training", {}))
+
+    def record_training(self, seed: int, summary: Any) -> None:
+        self.training = {"seed": seed, "epochs_run": summary.epochs_run,
+                         "best_epoch": summary.best_epoch + 1,
+                         "best_val_loss": summary.best_value}
+
+
+def require_input(history_value: object, predictor: str, name: str) -> None:
+    if history_value is None:
+        raise TrainingError(f"predictor {predictor!r} needs {name!r} in the history; the "
+                            "harness loads it when the dataset has it")
+
+
+def split_digest(*splits: TrainingSplit) -> str:
+    """SHA-256 of the splits' positions and crop rows: ties a resume state to the data."""
+    digest = hashlib.sha256()
+    for split in splits:
+        for array in (split.history, split.future, getattr(split, "crop_index", None)):
+            if array is not None:
+                digest.update(np.ascontiguousarray(array).tobytes())
+    return digest.hexdigest()

@@ -1,0 +1,254 @@
+"""The appearance predictors: viewing-geometry features, pose features, that each learns a
+cue only its appearance input carries, that app_net encodes each distinct crop once, and
+that an interrupted app_net training resumes to the same weights."""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from benchmark.data.format import Dataset, DatasetWriter, SplitArrays, open_dataset
+from predictors import app_net as app_net_module
+from predictors.app_net import AppNet, GroupedCropBatches, distinct_crops
+from predictors.app_pose import AppPose, pose_features
+from predictors.appearance import view_features
+from predictors.dipa import AgentFrames, ConfigError, DiPA, DiPAConfig
+from predictors.training import RESUME_FILE
+
+H, T, S = 10, 30, 16
+TIMES = np.arange(-(H - 1), 1) * 0.1
+SPEED_MPS = 1.5
+
+
+def _cue_dataset(out: Path, seed: int = 0, n: int = 1024) -> Dataset:
+    """Standing pedestrians who all start walking at t0 at 1.5 m/s, to their image-left or
+    image-right: the side shows only in the keypoints (shifted left or right in the crop) and
+    in the crop (bright or dark); the world direction needs the camera bearing too.
+    Trajectories alone cannot tell the side."""
+    rng = np.random.default_rng(seed)
+    counts = {"train": n, "val": n // 4, "test": n // 4}
+    with DatasetWriter(out, name="cue", crop_size=S, with_keypoints=True) as writer:
+        tracks, frames, all_views, next_id = [], [], [], 0
+        for split, count in counts.items():
+            origin = rng.uniform(-20, 20, size=(count, 2))
+            bearing = rng.uniform(-np.pi, np.pi, size=count)
+            side = rng.choice([-1.0, 1.0], size=count)  # +1: image right
+            direction = bearing - side * np.pi / 2  # image right = bearing - 90°
+            velocity = SPEED_MPS * np.stack([np.cos(direction), np.sin(direction)], -1)
+            history = np.repeat(origin[:, None], H, axis=1) + rng.normal(0, 0.01, (count, H, 2))
+            future = origin[:, None] + velocity[:, None] * (np.arange(1, T + 1) * 0.1)[:, None]
+            keypoints = np.full((count, H, 17, 3), 0.5, dtype=np.float32)
+            keypoints[..., 2] = 1.0
+            keypoints[..., 0] = 0.5 + 0.2 * side[:, None, None]
+            crops = rng.integers(0, 96, size=(count, H, S, S, 3), dtype=np.uint8)
+            crops[side > 0] += 160
+            first = writer.append_crops(crops.reshape(-1, S, S, 3),
+                                        keypoints.reshape(-1, 17, 3))
+            camera = origin - 10 * np.stack([np.cos(bearing), np.sin(bearing)], -1)
+            views = np.concatenate([camera, bearing[:, None]], -1)
+            all_views.append(np.repeat(views, H, axis=0))
+            ids = np.arange(next_id, next_id + count, dtype=np.int64)
+            writer.write_split(split, SplitArrays(
+                history=history, future=future,
+                crop_index=(first + np.arange(count * H)).reshape(count, H).astype(np.int64),
+                instance_id=ids, track_id=ids))
+            tracks.append(pd.DataFrame({"track_id": ids, "split": split}))
+            frames.append(pd.DataFrame({"track_id": np.repeat(ids, H)}))
+            next_id += count
+        writer.write_table("tracks", pd.concat(tracks, ignore_index=True))
+        writer.write_table("frames", pd.concat(frames, ignore_index=True))
+        return writer.finish(source={"kind": "test"}, builder={}, rate_hz=10.0,
+                             history_steps=H, future_steps=T, horizons_s=(1.0, 2.0, 3.0),
+                             views=np.concatenate(all_views))
+
+
+@pytest.fixture(scope="module")
+def cue(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
+    return _cue_dataset(tmp_path_factory.mktemp("cue") / "cue")
+
+
+def _final_error(predictor, dataset: Dataset) -> float:
+    """RMS distance at 3 s of the most probable mode over the test split."""
+    test = dataset.split("test")
+    history = test.history_batch(np.arange(len(test)), frozenset(predictor.inputs))
+    forecast = predictor.predict(history)
+    top = forecast.means[np.arange(len(test)), forecast.weights.argmax(axis=1), -1]
+    return float(np.sqrt(np.mean(np.sum((top - test.future[:, -1]) ** 2, axis=-1))))
+
+
+def _rotate(points: np.ndarray, angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return points @ np.array([[c, s], [-s, c]])
+
+
+def test_view_features_turn_with_the_world_and_follow_the_bearing() -> None:
+    rng = np.random.default_rng(0)
+    positions = np.cumsum(rng.normal(0, 0.1, (6, H, 2)), axis=1) + rng.uniform(-9, 9, (6, 1, 2))
+    positions[:3] = positions[:3, -1:]  # three standing pedestrians: world-aligned frames
+    views = np.concatenate([rng.uniform(-30, 30, (6, H, 2)),
+                            rng.uniform(-np.pi, np.pi, (6, H, 1))], -1)
+    config = DiPAConfig()
+    base = view_features(views, AgentFrames.of(positions, TIMES, config))
+    angle = 0.7
+    turned_views = np.concatenate([_rotate(views[..., :2], angle), views[..., 2:] + angle], -1)
+    turned = view_features(turned_views,
+                           AgentFrames.of(_rotate(positions, angle), TIMES, config))
+    np.testing.assert_allclose(turned[3:], base[3:], atol=1e-9)  # moving: frames turn along
+    np.testing.assert_allclose(base[:3, :, 0], np.cos(views[:3, :, 2]), atol=1e-12)
+    np.testing.assert_allclose(base[:3, :, 1], np.sin(views[:3, :, 2]), atol=1e-12)
+    relative = (views[:3, :, :2] - positions[:3, -1:]) / 20.0
+    np.testing.assert_allclose(base[:3, :, 2:], relative, atol=1e-12)
+
+
+def test_pose_features_hide_the_position_of_unseen_joints() -> None:
+    keypoints = np.random.default_rng(1).random((2, H, 17, 3)).astype(np.float32)
+    keypoints[0, :, 4, 2] = 0.0
+    features = pose_features(keypoints).reshape(2, H, 17, 3)
+    np.testing.assert_array_equal(features[0, :, 4], 0.0)
+    np.testing.assert_allclose(features[1, :, :, :2], keypoints[1, :, :, :2] - 0.5)
+    np.testing.assert_array_equal(features[..., 2], keypoints[..., 2])
+
+
+def _fitted(predictor, dataset: Dataset, rows: int | None = None):
+    train = dataset.split("train")
+    if rows is not None:
+        train = train.subset(np.arange(rows))
+    predictor.fit(train, dataset.split("val"), seed=0, progress=False)
+    return predictor
+
+
+# One mode: the forecast has to commit to a side, so only a seeing model can be right.
+ONE_MODE = {"epochs": 30, "patience": 30, "modes": 1, "batch_size": 64}
+
+
+@pytest.fixture(scope="module")
+def dipa_error(cue: Dataset) -> float:
+    return _final_error(_fitted(DiPA(**ONE_MODE), cue), cue)
+
+
+def test_app_pose_finds_the_cue_that_trajectories_miss(cue: Dataset, dipa_error) -> None:
+    seeing = _fitted(AppPose(**ONE_MODE), cue)
+    blind = _fitted(AppPose(**ONE_MODE, views=False), cue)
+    # Walking 4.5 m one of two ways at 90° to the bearing, bearing anywhere: a blind guess
+    # is off by about 4.5 m.
+    assert dipa_error > 3.5
+    assert _final_error(seeing, cue) < 0.25 * dipa_error
+    # Without the camera bearing, image-left is no world direction: no better than DiPA.
+    assert _final_error(blind, cue) > 0.9 * dipa_error
+    assert "views" in seeing.inputs and "views" not in blind.inputs
+
+
+def test_app_net_finds_the_cue_in_the_crops(cue: Dataset, dipa_error) -> None:
+    seeing = _fitted(AppNet(threads=1, **{**ONE_MODE, "epochs": 16}, image_size=16,
+                            image_crop=1.0, warmup_epochs=5), cue, rows=512)
+    assert _final_error(seeing, cue) < 0.8 * dipa_error
+
+
+def test_options_are_checked() -> None:
+    with pytest.raises(ConfigError, match="has no option colour"):
+        AppPose(colour=1)
+    with pytest.raises(ConfigError, match="views needs true or false"):
+        AppPose(views="maybe")
+    with pytest.raises(ConfigError, match="image_crop=1.5 must be in"):
+        AppNet(image_crop=1.5)
+    assert AppPose(views="false").inputs == frozenset({"positions", "keypoints"})
+    assert AppNet().inputs == frozenset({"positions", "crops", "views"})
+
+
+def test_distinct_crops_are_found_by_their_bytes() -> None:
+    rng = np.random.default_rng(2)
+    pool = rng.integers(0, 256, size=(5, S, S, 3), dtype=np.uint8)
+    index = rng.integers(0, 5, size=(4, H))
+    unique, found = distinct_crops(pool[index])
+    assert len(unique) == len(np.unique(index))
+    np.testing.assert_array_equal(unique[found], pool[index])
+
+
+def test_grouped_batches_cover_every_instance_once_and_share_crops() -> None:
+    n = 100
+    crop_index = np.arange(n)[:, None] + np.arange(H)[None, :]  # a stride-1 track
+    crops = np.random.default_rng(3).integers(0, 256, (n + H, S, S, 3), dtype=np.uint8)
+    rows = torch.arange(n, dtype=torch.float32)[:, None]
+    batches = GroupedCropBatches((rows, rows), crop_index, crops, batch_size=32, group=8,
+                                 shuffle=True)
+    seen, encoded = [], 0
+    for motion, batch_crops, index, _ in batches(seed=4):
+        seen += motion[:, 0].int().tolist()
+        encoded += len(batch_crops)
+        picked = crop_index[motion[:, 0].int().numpy()]
+        np.testing.assert_array_equal(batch_crops.numpy()[index.numpy()], crops[picked])
+    assert sorted(seen) == list(range(n))
+    assert encoded < 0.4 * n * H  # groups of 8 windows share 9 of their 10 crops
+
+
+def test_encoding_distinct_crops_once_equals_encoding_every_window(cue: Dataset) -> None:
+    predictor = _fitted(AppNet(threads=1, epochs=1, warmup_epochs=1, image_size=16,
+                               batch_size=64), cue, rows=128)
+    test = cue.split("test")
+    history = test.history_batch(np.arange(16), frozenset(predictor.inputs))
+    once = predictor.predict(history)
+    original = app_net_module.distinct_crops
+    every = lambda crops: (crops.reshape(-1, *crops.shape[2:]),  # noqa: E731
+                           np.arange(crops.shape[0] * crops.shape[1]).reshape(crops.shape[:2]))
+    app_net_module.distinct_crops = every
+    try:
+        per_window = predictor.predict(history)
+    finally:
+        app_net_module.distinct_crops = original
+    np.testing.assert_allclose(once.means, per_window.means, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(once.weights, per_window.weights, rtol=1e-5, atol=1e-6)
+
+
+class _Killed(Exception):
+    pass
+
+
+def _kill_after(epoch: int, done: int, row) -> None:
+    if done == epoch:
+        raise _Killed
+
+
+def test_an_interrupted_app_net_training_resumes_to_the_same_weights(
+    cue: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    options = {"threads": 1, "epochs": 3, "patience": 5, "warmup_epochs": 2,
+               "image_size": 16, "batch_size": 64}
+    train = cue.split("train").subset(np.arange(256))
+    reference = AppNet(**options)
+    reference.fit(train, cue.split("val"), seed=0, progress=False)
+    original = app_net_module.train_model
+    calls = {"n": 0}
+
+    def interrupted(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 2:  # the end-to-end stage, after its second epoch
+            kwargs["on_epoch_end"] = functools.partial(_kill_after, 1)
+        return original(*args, **kwargs)
+
+    with monkeypatch.context() as patch:
+        patch.setattr(app_net_module, "train_model", interrupted)
+        with pytest.raises(_Killed):
+            AppNet(**options).fit(train, cue.split("val"), seed=0, progress=False,
+                                  workdir=tmp_path)
+    assert torch.load(tmp_path / RESUME_FILE, weights_only=True)["epoch"] == 2
+    resumed = AppNet(**options)
+    resumed.fit(train, cue.split("val"), seed=0, progress=False, workdir=tmp_path)
+    ours, theirs = resumed.network.state_dict(), reference.network.state_dict()
+    assert ours.keys() == theirs.keys()
+    for key in ours:
+        torch.testing.assert_close(ours[key], theirs[key], rtol=0, atol=0)
+
+
+def test_app_pose_on_a_dataset_without_keypoints_names_the_command(tmp_path: Path) -> None:
+    from benchmark.runner import RunConfig, SkipPredictor, prepare
+    from tests.helpers import write_tiny_dataset
+
+    path = write_tiny_dataset(tmp_path / "plain", with_keypoints=False)
+    with pytest.raises(SkipPredictor, match=r"pedbench keypoints .*plain --pose"):
+        prepare(RunConfig(predictor="app_pose", dataset=path, progress=False),
+                open_dataset(path))
