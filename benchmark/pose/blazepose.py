@@ -68,7 +68,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from benchmark.errors import PedbenchError
+from benchmark.pose import PoseError
 
 MODEL_FILE = "mediapipe/modules/pose_landmark/pose_landmark_full.tflite"
 INPUT_SIZE = 256
@@ -84,7 +84,7 @@ COCO_FROM_BLAZEPOSE = (0, 2, 5, 7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27
 _INSTALL = "pip install 'pedbench[pose]' and pip install --no-deps mediapipe==0.10.14"
 
 
-class PoseBackendUnavailable(PedbenchError):
+class PoseBackendUnavailable(PoseError):
     """A pose backend's optional packages or model file are not installed."""
 
 
