@@ -53,7 +53,7 @@ from predictors.appearance import (
     view_features,
 )
 from predictors.checkpoints import TimeGrid
-from predictors.dipa import AgentFrames, ConfigError
+from predictors.dipa import AgentFrames, ConfigError, MixtureObjective
 from predictors.mobilenet import (
     FEATURES,
     IMAGENET_MEAN,
@@ -71,7 +71,7 @@ _ENCODE_CHUNK = 1024
 #: BatchNorm momentum of the CNN (torchvision's is 0.01; see :class:`CropEncoder`).
 BATCH_NORM_MOMENTUM = 0.1
 #: Defaults that differ from DiPA's for this (much slower per epoch) model.
-APP_NET_DEFAULTS = {"epochs": 12, "patience": 4, "batch_size": 128, "nll_ramp_epochs": 4}
+APP_NET_DEFAULTS = {"epochs": 6, "patience": 3, "batch_size": 128}
 
 
 @dataclass(frozen=True)
@@ -83,7 +83,7 @@ class AppNetOptions(AppearanceOptions):
     torchvision ``mobilenet_v3_small`` state-dict file (None: train from scratch)."""
 
     image_crop: float = 0.6
-    image_size: int = 48
+    image_size: int = 40
     image_features: int = 32
     windows_per_group: int = 16
     warmup_epochs: int = 40
@@ -254,8 +254,12 @@ class AppNet(AppearancePredictor):
             network = self.build_network(grid).to(self.device)
             if self.options.warmup_epochs:
                 self._warm_up(network, train_batches, val_batches, seed, key, folder, progress)
+            objective = self.objective()
+            if self.options.warmup_epochs:
+                # The warm-up already ramped the likelihood term up; keep it at full weight.
+                objective = MixtureObjective(replace(self.settings.schedule(), nll_ramp_epochs=0))
             summary = train_model(
-                network, self.objective(), train_batches, val_batches,
+                network, objective, train_batches, val_batches,
                 self.settings.train_options(), seed=seed, key={**key, "stage": "end_to_end"},
                 workdir=folder, progress=progress, desc=f"train {self.name}",
             )
