@@ -2,12 +2,19 @@
 
 A checkpoint lives at ``$PEDBENCH_HOME/checkpoints/<dataset>-<fingerprint12>/<predictor>/``.
 
+Training happens in a sibling folder, ``.<predictor>.training/``, which replaces the
+checkpoint folder by a rename only once it is complete, so a failed, interrupted or refused
+training never costs the checkpoint that was there:
+
 - ``pedbench-training.json`` (the *key*: dataset fingerprint, predictor, distribution,
-  version, config, seed) is written before ``fit`` starts; the predictor keeps its resume
-  state in the same folder, so an interrupted training resumes on the next run. A folder
-  whose key differs is wiped first: nothing trained for other data or settings is reused.
+  version, config, seed) is written there before ``fit`` starts; the predictor keeps its
+  resume state in the same folder, so an interrupted training resumes on the next run. A
+  training folder whose key differs is wiped first: nothing trained for other data or
+  settings is reused.
 - ``pedbench-checkpoint.json`` (the key plus the SHA-256 of every saved file) is written
   after ``save`` succeeds and marks the checkpoint complete.
+
+The seed is checked before any folder is touched.
 """
 
 from __future__ import annotations
@@ -15,9 +22,11 @@ from __future__ import annotations
 import hashlib
 import inspect
 import json
+import os
 import shutil
 import sys
 import time
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,6 +39,8 @@ from benchmark.registry import PluginInfo, predictor_config
 
 TRAINING_KEY = "pedbench-training.json"
 COMPLETE = "pedbench-checkpoint.json"
+#: Training seeds: every value numpy's and torch's generators accept.
+MAX_SEED = 2**32 - 1
 
 
 @dataclass(frozen=True)
@@ -42,6 +53,19 @@ class CheckpointState:
 
 def checkpoint_dir(dataset: Dataset, predictor_name: str) -> Path:
     return paths.checkpoints_dir() / f"{dataset.name}-{dataset.fingerprint[:12]}" / predictor_name
+
+
+def training_dir(directory: Path) -> Path:
+    """Where the checkpoint that will replace ``directory`` is trained."""
+    return directory.with_name(f".{directory.name}.training")
+
+
+def check_seed(seed: object) -> int:
+    """``seed`` as an int, or a PedbenchError saying which seeds there are."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+        raise PedbenchError(f"the training seed must be a whole number from 0 to {MAX_SEED}, "
+                            f"got {seed!r}")
+    return seed
 
 
 def training_key(dataset: Dataset, plugin: PluginInfo, predictor: object, seed: int) -> dict:
@@ -81,38 +105,66 @@ def ensure_trained(
     retrain: bool = False,
     log=None,
 ) -> CheckpointState:
-    """Load the matching checkpoint, or train one (resuming an interrupted run) and save it."""
+    """Load the matching checkpoint, or train one (resuming an interrupted run) and save it;
+    the checkpoint folder is replaced only by a complete successor."""
     log = log or (lambda message: print(message, file=sys.stderr))
+    seed = check_seed(seed)
     directory = checkpoint_dir(dataset, plugin.name)
+    staging = training_dir(directory)
     key = training_key(dataset, plugin, predictor, seed)
-    complete = _read(directory / COMPLETE)
-    if complete is not None and not retrain and complete.get("key") == key:
-        digest = _files_digest(directory)
-        if digest == complete.get("sha256"):
-            predictor.load(directory)
-            return CheckpointState(directory, digest, False, 0.0)
-        log(f"pedbench: checkpoint files in {directory} were changed; retraining {plugin.name}")
-    if retrain or _read(directory / TRAINING_KEY) != key:
-        if directory.exists():
-            shutil.rmtree(directory)
+    if not retrain:
+        if _is_complete(directory, key, plugin, log):
+            return _load(predictor, directory)
+        if _is_complete(staging, key, plugin, log):  # trained, but the swap was interrupted
+            _replace(directory, staging)
+            return _load(predictor, directory)
+    if retrain or _read(staging / TRAINING_KEY) != key:
+        if staging.exists():
+            shutil.rmtree(staging)
         reason = "as asked" if retrain else "no checkpoint matches this dataset and config"
         log(f"pedbench: training {plugin.name} on {dataset.name} ({reason}); "
             f"checkpoint: {directory}")
     else:
-        log(f"pedbench: resuming the interrupted training of {plugin.name} in {directory}")
-    directory.mkdir(parents=True, exist_ok=True)
-    (directory / COMPLETE).unlink(missing_ok=True)
-    write_json_atomic(directory / TRAINING_KEY, key)
+        log(f"pedbench: resuming the interrupted training of {plugin.name} in {staging}")
+    staging.mkdir(parents=True, exist_ok=True)
+    (staging / COMPLETE).unlink(missing_ok=True)
+    write_json_atomic(staging / TRAINING_KEY, key)
     started = time.perf_counter()
     kwargs: dict[str, Any] = {"seed": seed, "progress": progress}
     if "workdir" in inspect.signature(predictor.fit).parameters:
-        kwargs["workdir"] = directory
+        kwargs["workdir"] = staging
     predictor.fit(dataset.split("train"), dataset.split("val"), **kwargs)
-    predictor.save(directory)
+    predictor.save(staging)
     train_s = time.perf_counter() - started
-    digest = _files_digest(directory)
-    write_json_atomic(directory / COMPLETE, {"key": key, "sha256": digest, "train_s": train_s})
+    digest = _files_digest(staging)
+    write_json_atomic(staging / COMPLETE, {"key": key, "sha256": digest, "train_s": train_s})
+    _replace(directory, staging)
     return CheckpointState(directory, digest, True, train_s)
+
+
+def _is_complete(directory: Path, key: dict, plugin: PluginInfo, log) -> bool:
+    """Whether ``directory`` holds a complete checkpoint of ``key`` with unchanged files."""
+    complete = _read(directory / COMPLETE)
+    if complete is None or complete.get("key") != key:
+        return False
+    if _files_digest(directory) == complete.get("sha256"):
+        return True
+    log(f"pedbench: checkpoint files in {directory} were changed; retraining {plugin.name}")
+    return False
+
+
+def _load(predictor: Any, directory: Path) -> CheckpointState:
+    predictor.load(directory)
+    return CheckpointState(directory, _read(directory / COMPLETE)["sha256"], False, 0.0)
+
+
+def _replace(directory: Path, successor: Path) -> None:
+    """Put the complete checkpoint ``successor`` in place of ``directory`` by renames."""
+    old = directory.with_name(f".{directory.name}.old-{uuid.uuid4().hex}")
+    if directory.exists():
+        os.replace(directory, old)
+    os.replace(successor, directory)
+    shutil.rmtree(old, ignore_errors=True)
 
 
 def require_trainable(predictor: object, name: str) -> None:

@@ -110,11 +110,13 @@ def test_interrupted_training_resumes_in_the_same_folder(dataset, tmp_path, fake
     with pytest.raises(KeyboardInterrupt):
         _run(dataset, tmp_path, config={"fail_after_fit": True})
     directory = checkpoints.checkpoint_dir(dataset, "fake")
-    assert not (directory / checkpoints.COMPLETE).exists()
+    staging = checkpoints.training_dir(directory)
+    assert staging.is_dir() and not (staging / checkpoints.COMPLETE).exists()
     outcome = _run(dataset, tmp_path, config={"fail_after_fit": False})
     # fail_after_fit is not in the config, so the key matches and the work folder is kept
-    assert fake[1].fits[0]["resumed"] and fake[1].fits[0]["workdir"] == directory
-    assert outcome.checkpoint.trained_now
+    assert fake[1].fits[0]["resumed"] and fake[1].fits[0]["workdir"] == staging
+    assert outcome.checkpoint.trained_now and outcome.checkpoint.directory == directory
+    assert (directory / checkpoints.COMPLETE).is_file() and not staging.exists()
 
 
 def test_edited_checkpoint_files_are_not_trusted(dataset, tmp_path, fake):
