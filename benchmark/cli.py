@@ -40,7 +40,7 @@ def _predictor_config(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _results_dir(args: argparse.Namespace) -> Path:
-    return Path(args.results) if args.results else paths.results_dir()
+    return paths.folder_path(args.results, "--results") if args.results else paths.results_dir()
 
 
 def _dataset_name(spec: str | None) -> tuple[str, str | None]:
@@ -85,7 +85,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise PedbenchError("--config and --epochs apply to one predictor; run the others "
                             "separately")
     base = runner.RunConfig(
-        predictor=names[0], dataset=args.dataset, results_dir=args.results and Path(args.results),
+        predictor=names[0], dataset=args.dataset, results_dir=_results_dir(args),
         config=config, seed=args.seed, retrain=args.retrain,
         progress=not args.no_progress, builtin_only=args.builtin_only,
     )
@@ -162,9 +162,9 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
     from benchmark.data.format import write_text_atomic
     from benchmark.results import load_records
 
+    out = paths.folder_path(args.out, "--out")
     records = load_records(_results_dir(args))
     md, tex, groups = leaderboard.render(records, datasets=args.dataset or None)
-    out = Path(args.out)
     write_text_atomic(out / "LEADERBOARD.md", md)
     write_text_atomic(out / "leaderboard.tex", tex)
     written = [out / "LEADERBOARD.md", out / "leaderboard.tex"]
@@ -188,6 +188,7 @@ def cmd_show(args: argparse.Namespace) -> int:
     from benchmark import figures, runner
     from benchmark.protocol import validate_forecast
 
+    out = paths.file_path(args.out, "--out")
     cfg = runner.RunConfig(predictor=args.predictor, dataset=args.dataset,
                            config=_predictor_config(args), seed=args.seed,
                            progress=not args.no_progress, builtin_only=args.builtin_only)
@@ -206,7 +207,7 @@ def cmd_show(args: argparse.Namespace) -> int:
     forecast = validate_forecast(predictor.predict(history), history, plugin.name)
     path = figures.forecast_figure(
         history, split.future[rows[:1]], forecast, index=0, horizon_steps=dataset.horizon_steps,
-        horizons_s=dataset.horizons_s, out=Path(args.out),
+        horizons_s=dataset.horizons_s, out=out,
         title=f"{plugin.name} on {dataset.name}, instance {args.instance}",
     )
     print(path)
@@ -314,6 +315,19 @@ def cmd_info(args: argparse.Namespace) -> int:
 # --- parser ---------------------------------------------------------------------------------
 
 
+def _seed(text: str) -> int:
+    from benchmark.checkpoints import MAX_SEED
+
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"expected a whole number from 0 to {MAX_SEED}, "
+                                         f"got {text!r}")
+    return value
+
+
 def _frame_step(text: str) -> int | None:
     if text == "any":
         return None
@@ -344,7 +358,8 @@ def _add_common(p: argparse.ArgumentParser, *, dataset: bool = True, results: bo
         p.add_argument("--results", help="result records folder (default: "
                        "$PEDBENCH_HOME/results)")
     if train:
-        p.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+        p.add_argument("--seed", type=_seed, default=0,
+                       help="training seed, 0 to 2**32 - 1 (default 0)")
         p.add_argument("--epochs", type=int, help="training epochs (sets config epochs=N)")
         p.add_argument("--config", action="append", metavar="KEY=VALUE",
                        help="predictor option; repeatable; VALUE is read as JSON if it parses")

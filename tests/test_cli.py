@@ -127,3 +127,44 @@ def test_synth_then_build_nuscenes_then_run(capsys, tmp_path):
     code, out, _ = _main(capsys, "run", "--predictor", "cv", "--dataset", str(dataset),
                          "--results", str(tmp_path / "results"))
     assert code == 0 and f"Full n = {counts['test']}" in out
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        pytest.param(["run", "--predictor", "cv", "--results", "{file}"],
+                     "--results {file} is a file; it must name a folder", id="run-results"),
+        pytest.param(["compare", "--predictor", "cv", "--predictor", "da", "--results", "{file}"],
+                     "--results {file} is a file; it must name a folder", id="compare-results"),
+        pytest.param(["leaderboard", "--results", "{file}/sub"],
+                     "--results {file}/sub lies under {file}, which is a file", id="under-file"),
+        pytest.param(["leaderboard", "--out", "{file}"],
+                     "--out {file} is a file; it must name a folder", id="leaderboard-out"),
+        pytest.param(["show", "--predictor", "cv", "--instance", "0", "--out", "{folder}"],
+                     "--out {folder} is a folder; name the file to write", id="show-out"),
+        pytest.param(["show", "--predictor", "cv", "--instance", "0", "--out", "{file}/x.png"],
+                     "--out {file}/x.png lies under {file}, which is a file", id="show-under"),
+    ],
+)
+def test_path_arguments_of_the_wrong_kind_are_one_sentence(capsys, tmp_path, dataset, args,
+                                                           message):
+    file, folder = tmp_path / "a-file", tmp_path / "a-folder"
+    file.write_text("x")
+    folder.mkdir()
+    args = [a.format(file=file, folder=folder) for a in args] + ["--dataset", str(dataset)] * (
+        args[0] in ("run", "show"))
+    code, out, err = _main(capsys, *args)
+    assert code == 1 and out == ""
+    assert err.startswith(f"pedbench: error: {message.format(file=file, folder=folder)}")
+    assert len(err.strip().splitlines()) == 1
+    assert [p.name for p in folder.iterdir()] == [] and file.read_text() == "x"
+
+
+@pytest.mark.parametrize("verb", [["info"], ["run", "--predictor", "cv"], ["leaderboard"]])
+def test_pedbench_home_naming_a_file_is_one_sentence(capsys, tmp_path, monkeypatch, verb):
+    home = tmp_path / "home-file"
+    home.write_text("x")
+    monkeypatch.setenv("PEDBENCH_HOME", str(home))
+    code, _, err = _main(capsys, *verb)
+    assert code == 1
+    assert err.strip() == f"pedbench: error: PEDBENCH_HOME {home} is a file; it must name a folder"
