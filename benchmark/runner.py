@@ -83,6 +83,23 @@ def prepare(cfg: RunConfig, dataset: Dataset | None = None):
     return dataset, plugin, predictor
 
 
+def check_test_split(dataset: Dataset, inputs: frozenset[str]) -> None:
+    """Check every file the evaluation will read, and that there is something to evaluate,
+    before any training time is spent."""
+    dataset.check_readable("test", inputs)
+    if len(dataset.split("test")):
+        return
+    if dataset.manifest["source"].get("format") == "nuscenes":
+        why = ("its test split is made of the official nuScenes val scenes, and none of its "
+               "val scenes gave a prediction instance (the dataroot has no val scene, or no "
+               "pedestrian in them was seen long enough); build it from a dataroot that "
+               "includes val scenes")
+    else:
+        why = "its test split is empty; rebuild it with test instances"
+    raise PedbenchError(f"dataset {dataset.name!r} has no test instances, so there is nothing "
+                        f"to evaluate: {why}")
+
+
 def trained(cfg: RunConfig, dataset: Dataset, plugin, predictor) -> CheckpointState | None:
     if not is_trainable(predictor):
         return None
@@ -197,6 +214,7 @@ def run(cfg: RunConfig, dataset: Dataset | None = None) -> RunOutcome:
     """Train if needed, evaluate on every evaluation set of the dataset, write the record."""
     started = time.perf_counter()
     dataset, plugin, predictor = prepare(cfg, dataset)
+    check_test_split(dataset, frozenset(predictor.inputs))
     checkpoint = trained(cfg, dataset, plugin, predictor)
     scores = score(dataset, predictor, plugin.name, progress=cfg.progress)
     predict_s = scores.predict_s

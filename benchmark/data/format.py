@@ -17,31 +17,45 @@ A dataset is a folder::
     splits/test/motion_changes.npy int64 sorted rows of the test split (DESIGN §2)
     splits/test/<set>.npy         int64 sorted rows of any further evaluation set the
                                   manifest's ``subsets`` declares (e.g. ``initiation``)
+    skipped_images.csv            optional: file, reason of each source image the build
+                                  skipped (written only when one was)
 
 The **fingerprint** is the SHA-256 of ``manifest.json``'s bytes. The manifest holds no
 creation time, so the same inputs and options always give the same fingerprint.
 
 Writing goes to a hidden sibling folder that is renamed into place only when complete, so a
 failed or interrupted write never leaves a half-written dataset under the final name.
+
+Reading trusts nothing it has not checked: the manifest's fields (types and ranges), each
+file's size on opening, and each file's SHA-256 before it is first read, so no run scores
+bytes that differ from the manifest (and so from the fingerprint its record carries); then
+each array's dtype and shape against the manifest's counts and lengths, and its values
+(finite positions and views, row indices in range).
 """
 
 from __future__ import annotations
 
+import csv
 import hashlib
+import io
 import json
+import math
 import os
 import shutil
+import time
 import uuid
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
+from tokenize import TokenError
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from benchmark.data import verified
 from benchmark.data.subsets import (
     MOTION_CHANGE_SEED,
     MOTION_CHANGE_THRESHOLD_M,
@@ -56,6 +70,9 @@ MANIFEST = "manifest.json"
 CROPS = "crops.npy"
 KEYPOINTS = "keypoints.npy"
 VIEWS = "views.npy"
+SKIPPED_IMAGES = "skipped_images.csv"
+SKIPPED_COLUMNS = ("file", "reason")
+TABLES = ("tracks", "frames")
 SPLITS = ("train", "val", "test")
 #: The evaluation sets every dataset has, in table order; a dataset may declare more
 #: (:attr:`Dataset.evaluation_sets`), which follow these.
@@ -72,6 +89,9 @@ _SPLIT_ARRAYS = {
 _NPY_HEADER_BYTES = 128
 _HASH_CHUNK = 1 << 22
 _HASHER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pedbench-hash")
+#: What numpy's .npy reader raises on a damaged file (a flipped header byte can give any).
+_NPY_ERRORS = (ValueError, OSError, SyntaxError, TokenError, EOFError, TypeError)
+_FINITE_CHUNK_ROWS = 1 << 16
 
 
 def sha256_file(path: Path) -> str:
@@ -80,6 +100,30 @@ def sha256_file(path: Path) -> str:
         while chunk := handle.read(_HASH_CHUNK):
             digest.update(chunk)
     return digest.hexdigest()
+
+
+def hash_check(path: Path) -> verified.Check:
+    """Hash ``path``; the check records the file's identity only if it held still meanwhile."""
+    before = os.stat(path)
+    digest = sha256_file(path)
+    after = os.stat(path)
+    checked_ns = time.time_ns() if _identity(before) == _identity(after) else 0
+    return verified.Check.of(digest, before, checked_ns)
+
+
+def _identity(stat: os.stat_result) -> tuple[int, int, int, int]:
+    return stat.st_size, stat.st_mtime_ns, stat.st_ino, stat.st_dev
+
+
+def check_replaceable(out: Path) -> None:
+    """Refuse to write a dataset at ``out`` when something other than a dataset (or an empty
+    folder) is there, e.g. ``--out`` pointing at the sources; builders call it first."""
+    out = Path(out)
+    if out.exists() and not (out / MANIFEST).is_file() and (
+        not out.is_dir() or any(out.iterdir())
+    ):
+        what = "a folder that is not a pedbench dataset" if out.is_dir() else "a file"
+        raise DatasetError(f"{out} exists and is {what}; choose another --out or remove it")
 
 
 def write_bytes_atomic(path: Path, payload: bytes) -> None:
@@ -196,6 +240,7 @@ class DatasetWriter:
                     self.tmp_dir / KEYPOINTS, (NUM_KEYPOINTS, 3), np.float32
                 )
         self._hashes: dict[str, Future] = {}
+        self._checks: dict[str, verified.Check] = {}
         self._finished = False
 
     def __enter__(self) -> DatasetWriter:
@@ -265,20 +310,31 @@ class DatasetWriter:
         stream.rows = rows
         with open(stream.path, "r+b") as handle:
             handle.write(stream._header())
-        self._hashes[stream.path.name] = _HASHER.submit(sha256_file, stream.path)
+        self._hashes[stream.path.name] = _HASHER.submit(hash_check, stream.path)
 
     def seal_crops(self) -> None:
         """No more crops: close the crop files and start hashing them in the background."""
         for stream in (self._crops, self._keypoints):
             if stream is not None and not stream.handle.closed:
                 stream.close()
-                self._hashes[stream.path.name] = _HASHER.submit(sha256_file, stream.path)
+                self._hashes[stream.path.name] = _HASHER.submit(hash_check, stream.path)
 
     def write_table(self, name: str, table: pd.DataFrame) -> None:
         """Write ``<name>.parquet`` (``tracks`` and ``frames`` are required)."""
         if "track_id" not in table.columns:
             raise DatasetError(f"table {name!r} needs a 'track_id' column")
         table.to_parquet(self.tmp_dir / f"{name}.parquet", index=False)
+
+    def write_skipped_images(self, rows: Sequence[tuple[str, str]]) -> None:
+        """List the source images the build skipped, as (file, reason); nothing is written
+        when there are none, so a clean build's manifest does not change."""
+        if not rows:
+            return
+        buffer = io.StringIO()
+        writer = csv.writer(buffer, lineterminator="\n")
+        writer.writerow(SKIPPED_COLUMNS)
+        writer.writerows(rows)
+        (self.tmp_dir / SKIPPED_IMAGES).write_text(buffer.getvalue(), encoding="utf-8")
 
     def write_split(self, split: str, arrays: SplitArrays) -> None:
         if split not in SPLITS:
@@ -290,6 +346,15 @@ class DatasetWriter:
                 raise DatasetError(f"split {split!r}: {field} has {len(value)} rows, expected {n}")
             if value.dtype != dtype:
                 raise DatasetError(f"split {split!r}: {field} must be {np.dtype(dtype)}")
+        for field in ("history", "future"):
+            value = np.asarray(getattr(arrays, field))
+            finite = np.isfinite(value).all(axis=tuple(range(1, value.ndim)))
+            if not finite.all():
+                row = int(np.flatnonzero(~finite)[0])
+                raise DatasetError(
+                    f"split {split!r}: {field} of instance {int(arrays.instance_id[row])} "
+                    f"(row {row}) is not finite; the source data holds a NaN or infinity there"
+                )
         self._splits[split] = arrays
 
     def finish(
@@ -315,7 +380,7 @@ class DatasetWriter:
         missing = [s for s in SPLITS if s not in self._splits]
         if missing:
             raise DatasetError(f"dataset {self.name!r}: splits not written: {', '.join(missing)}")
-        for table in ("tracks", "frames"):
+        for table in TABLES:
             if not (self.tmp_dir / f"{table}.parquet").exists():
                 raise DatasetError(f"dataset {self.name!r}: table {table!r} not written")
         timestamps, future_timestamps = step_times(rate_hz, history_steps, future_steps)
@@ -372,6 +437,7 @@ class DatasetWriter:
         write_json_atomic(self.tmp_dir / MANIFEST, manifest)
         self._move_into_place()
         self._finished = True
+        verified.remember(self.out_dir, self._checks)  # the renames kept every file's identity
         return open_dataset(self.out_dir)
 
     def _write_subset(self, name: str, rows: NDArrayI64, n_test: int) -> None:
@@ -411,19 +477,14 @@ class DatasetWriter:
             rel = path.relative_to(self.tmp_dir).as_posix()
             if rel != MANIFEST:
                 pending = self._hashes.get(rel)
-                digest = pending.result() if pending is not None else sha256_file(path)
-                table[rel] = {"sha256": digest, "bytes": path.stat().st_size}
+                check = pending.result() if pending is not None else hash_check(path)
+                self._checks[rel] = check
+                table[rel] = {"sha256": check.sha256, "bytes": path.stat().st_size}
         return table
 
     def _check_replaceable(self) -> None:
         """Never replace something that is not a dataset (e.g. --out pointing at sources)."""
-        out = self.out_dir
-        if out.exists() and not (out / MANIFEST).is_file() and (
-            not out.is_dir() or any(out.iterdir())
-        ):
-            raise DatasetError(
-                f"{out} exists and is not a pedbench dataset; choose another --out or remove it"
-            )
+        check_replaceable(self.out_dir)
 
     def _move_into_place(self) -> None:
         self._check_replaceable()
@@ -452,6 +513,7 @@ def amend_dataset(dataset: Dataset, arrays: Mapping[str, np.ndarray],
     source = dataset.path
     tmp = source.with_name(f".{source.name}.partial-{uuid.uuid4().hex}")
     tmp.mkdir()
+    checks = {}
     try:
         manifest = json.loads((source / MANIFEST).read_text("utf-8"))
         for rel in manifest["files"]:
@@ -460,7 +522,8 @@ def amend_dataset(dataset: Dataset, arrays: Mapping[str, np.ndarray],
                 os.link(source / rel, tmp / rel)
         for rel, array in arrays.items():
             np.save(tmp / rel, np.ascontiguousarray(array))
-            manifest["files"][rel] = {"sha256": sha256_file(tmp / rel),
+            checks[rel] = hash_check(tmp / rel)
+            manifest["files"][rel] = {"sha256": checks[rel].sha256,
                                       "bytes": (tmp / rel).stat().st_size}
         manifest["files"] = dict(sorted(manifest["files"].items()))
         manifest.update(changes)
@@ -471,6 +534,7 @@ def amend_dataset(dataset: Dataset, arrays: Mapping[str, np.ndarray],
         shutil.rmtree(old, ignore_errors=True)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    verified.remember(source, checks)
     return open_dataset(source)
 
 
@@ -591,8 +655,11 @@ class Split:
 
 
 class Dataset:
-    """An opened dataset folder. Opening checks the manifest and every file's size; call
-    :meth:`verify` to check every hash."""
+    """An opened dataset folder. Opening checks the manifest (every field's type and range)
+    and every file's size. Every file is read only after its SHA-256 has matched the manifest
+    (a passed check is remembered, see :mod:`benchmark.data.verified`), and each array is
+    checked against the manifest when loaded: dtype and shape, finite positions, crop and
+    evaluation-set rows in range. :meth:`verify` checks every hash again."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -611,6 +678,7 @@ class Dataset:
         self._check_manifest(manifest_path)
         self._check_sizes()
         self._arrays: dict[tuple[str, str], np.ndarray] = {}
+        self._hash_checked: set[str] = set()
 
     def _check_manifest(self, manifest_path: Path) -> None:
         m = self.manifest
@@ -626,6 +694,19 @@ class Dataset:
         for key in required:
             if key not in m:
                 raise DatasetError(f"{manifest_path}: field {key!r} is missing; rebuild it")
+        problem = _manifest_problem(m)
+        if problem is None:
+            try:
+                horizons_to_steps(m["horizons_s"], m["rate_hz"], m["future_steps"])
+            except DatasetError as exc:
+                problem = f"field 'horizons_s': {exc}"
+        if problem is None:
+            unlisted = [rel for rel in self._expected_arrays if rel not in m["files"]]
+            unlisted += [f"{t}.parquet" for t in TABLES if f"{t}.parquet" not in m["files"]]
+            if unlisted:
+                problem = f"field 'files' lists no {unlisted[0]!r}"
+        if problem is not None:
+            raise DatasetError(f"{manifest_path}: {problem}; rebuild the dataset")
 
     def _check_sizes(self) -> None:
         for rel, entry in self.manifest["files"].items():
@@ -696,19 +777,122 @@ class Dataset:
         extra = sorted(name for name in declared if name not in EVALUATION_SETS)
         return (*EVALUATION_SETS, *extra)
 
+    @cached_property
+    def _expected_arrays(self) -> dict[str, tuple[tuple[int | None, ...], np.dtype, str]]:
+        """File -> (shape, dtype, where the shape comes from) of every array the manifest
+        implies; None in a shape: any length."""
+        m, counts = self.manifest, self.manifest["counts"]
+        h, t = m["history_steps"], m["future_steps"]
+        f8, i8 = np.dtype("<f8"), np.dtype("<i8")
+        out = {}
+        for split in SPLITS:
+            n, where = counts.get(split), f"counts[{split!r}]"
+            folder = f"splits/{split}"
+            out[f"{folder}/history.npy"] = ((n, h, 2), f8, f"({where}, history_steps, 2)")
+            out[f"{folder}/future.npy"] = ((n, t, 2), f8, f"({where}, future_steps, 2)")
+            out[f"{folder}/crop_index.npy"] = ((n, h), i8, f"({where}, history_steps)")
+            for field in ("instance_id", "track_id"):
+                out[f"{folder}/{field}.npy"] = ((n,), i8, f"({where},)")
+        for name in self.evaluation_sets[1:]:
+            out[f"splits/test/{name}.npy"] = ((counts.get(name),), i8, f"(counts[{name!r}],)")
+        rows = counts.get("crops")
+        if m["crop_size"] is not None:
+            s = m["crop_size"]
+            out[CROPS] = ((rows, s, s, 3), np.dtype("|u1"), "(counts['crops'], crop_size, "
+                                                             "crop_size, 3)")
+            if m["keypoints"] is not None:
+                out[KEYPOINTS] = ((rows, NUM_KEYPOINTS, 3), np.dtype("<f4"),
+                                  "(counts['crops'], 17, 3)")
+        if VIEWS in m["files"]:
+            out[VIEWS] = ((rows, 3), f8, "(counts['crops'], 3)")
+        return out
+
     # --- arrays -----------------------------------------------------------------------
-    def _load(self, rel: str, mmap: bool = False) -> np.ndarray:
+    def _check_hash(self, rel: str) -> Path:
+        """The path of ``rel`` once its bytes have matched the manifest's SHA-256."""
         path = self.path / rel
+        if rel in self._hash_checked:
+            return path
+        entry = self.manifest["files"].get(rel)
+        if entry is None:
+            raise DatasetError(f"{path}: not listed in the dataset's manifest")
+        if not verified.passed(self.path, rel, entry["sha256"]):
+            try:
+                check = hash_check(path)
+            except OSError as exc:
+                raise DatasetError(f"{path}: unreadable ({exc}); rebuild the dataset") from None
+            if check.sha256 != entry["sha256"]:
+                raise DatasetError(
+                    f"{path}: contents differ from the SHA-256 in the manifest (corrupt or "
+                    f"edited), so nothing is scored from it; 'pedbench verify {self.path}' "
+                    "lists every such file; rebuild the dataset"
+                )
+            verified.remember(self.path, {rel: check})
+        self._hash_checked.add(rel)
+        return path
+
+    def _load(self, rel: str, mmap: bool = False) -> np.ndarray:
+        path = self._check_hash(rel)
         try:
-            return np.load(path, mmap_mode="r" if mmap else None, allow_pickle=False)
-        except (ValueError, OSError) as exc:
+            array = np.load(path, mmap_mode="r" if mmap else None, allow_pickle=False)
+        except _NPY_ERRORS as exc:
             raise DatasetError(f"{path}: unreadable array ({exc}); rebuild the dataset") from None
+        problem = self._array_problem(rel, array.shape, array.dtype)
+        if problem:
+            raise DatasetError(f"{path}: {problem}; rebuild the dataset")
+        return array
+
+    def _array_problem(self, rel: str, shape: tuple[int, ...], dtype: np.dtype) -> str | None:
+        if rel not in self._expected_arrays:
+            return None
+        expected, expected_dtype, where = self._expected_arrays[rel]
+        same = len(shape) == len(expected) and all(
+            e is None or e == a for e, a in zip(expected, shape, strict=True))
+        if same and dtype == expected_dtype:
+            return None
+        shown = tuple("?" if e is None else e for e in expected)
+        return (f"{dtype} array of shape {shape}, but the manifest implies {expected_dtype} "
+                f"{shown} = {where}")
 
     def _split_array(self, split: str, field: str) -> np.ndarray:
         key = (split, field)
         if key not in self._arrays:
-            self._arrays[key] = self._load(f"splits/{split}/{field}.npy")
+            rel = f"splits/{split}/{field}.npy"
+            values = self._load(rel)
+            if field in ("history", "future"):
+                self._check_positions(split, rel, values)
+            elif field == "crop_index" and self.has_crops:
+                crops = self.manifest["counts"].get("crops")
+                self._check_rows(rel, values, len(self.crops) if crops is None else crops,
+                                 "crops.npy")
+            self._arrays[key] = values
         return self._arrays[key]
+
+    def _check_positions(self, split: str, rel: str, positions: np.ndarray) -> None:
+        finite = np.isfinite(positions)
+        if finite.all():
+            return
+        row, step, axis = (int(i) for i in np.argwhere(~finite)[0])
+        instance = int(self._split_array(split, "instance_id")[row])
+        raise DatasetError(
+            f"{self.path / rel}: instance {instance} (row {row}) has a non-finite position "
+            f"({positions[row, step, axis]} at step {step}); the dataset is damaged, rebuild it"
+        )
+
+    def _check_rows(self, rel: str, rows: np.ndarray, n: int, of: str,
+                    *, increasing: bool = False) -> None:
+        """Refuse row indices outside 0 .. n - 1 (and, if asked, not strictly increasing)."""
+        flat = rows.reshape(-1)
+        bad = np.flatnonzero((flat < 0) | (flat >= n))
+        if len(bad):
+            raise DatasetError(
+                f"{self.path / rel}: row index {int(flat[bad[0]])} at position {int(bad[0])} "
+                f"is outside 0..{n - 1}, the rows of {of}; rebuild the dataset"
+            )
+        if increasing and len(flat) > 1 and (np.diff(flat) <= 0).any():
+            at = int(np.flatnonzero(np.diff(flat) <= 0)[0]) + 1
+            raise DatasetError(f"{self.path / rel}: rows must be sorted and distinct, but row "
+                               f"{int(flat[at])} follows {int(flat[at - 1])}; rebuild the dataset")
 
     def split(self, name: str) -> Split:
         if name not in SPLITS:
@@ -719,18 +903,39 @@ class Dataset:
         """Rows of the test split in evaluation set ``name`` (None: all of them)."""
         if name == "full":
             return None
-        if name in self.evaluation_sets:
-            return self._load(f"splits/test/{name}.npy")
-        raise DatasetError(
-            f"dataset {self.name!r} has no evaluation set {name!r}; it has "
-            f"{', '.join(self.evaluation_sets)}"
-        )
+        if name not in self.evaluation_sets:
+            raise DatasetError(
+                f"dataset {self.name!r} has no evaluation set {name!r}; it has "
+                f"{', '.join(self.evaluation_sets)}"
+            )
+        key = ("evaluation", name)
+        if key not in self._arrays:
+            rel = f"splits/test/{name}.npy"
+            rows = self._load(rel)
+            self._check_rows(rel, rows, self.manifest["counts"]["test"], "the test split",
+                             increasing=True)
+            self._arrays[key] = rows
+        return self._arrays[key]
 
     def evaluation_set(self, name: str) -> Split:
         """``full`` (the test split) or one of its subsets."""
         rows = self.evaluation_rows(name)
         test = self.split("test")
         return test if rows is None else test.subset(rows)
+
+    def check_readable(self, split: str, inputs: frozenset[str] = frozenset()) -> None:
+        """Read, and so check, every file a run on ``split`` reads: its arrays, every
+        evaluation set for the test split, and the crops, keypoints and views ``inputs``
+        asks for; a run calls this before any work."""
+        for field in _SPLIT_ARRAYS:
+            self._split_array(split, field)
+        if split == "test":
+            for name in self.evaluation_sets:
+                self.evaluation_rows(name)
+        for wanted, attribute in (("crops", "crops"), ("keypoints", "keypoints"),
+                                  ("views", "views")):
+            if wanted in inputs:
+                getattr(self, attribute)
 
     @cached_property
     def crops(self) -> np.ndarray:
@@ -746,7 +951,14 @@ class Dataset:
             raise DatasetError(
                 f"dataset {self.name!r} has no keypoints; rebuild it with a pose backend"
             )
-        return self._load(KEYPOINTS, mmap=True)
+        keypoints = self._load(KEYPOINTS, mmap=True)
+        for start in range(0, len(keypoints), _FINITE_CHUNK_ROWS):
+            chunk = keypoints[start : start + _FINITE_CHUNK_ROWS]
+            if not np.isfinite(chunk).all():
+                row = start + int(np.flatnonzero(~np.isfinite(chunk).all(axis=(1, 2)))[0])
+                raise DatasetError(f"{self.path / KEYPOINTS}: crop row {row} has non-finite "
+                                   "keypoints; recompute them with 'pedbench keypoints'")
+        return keypoints
 
     def crops_for(self, index: NDArrayI64) -> np.ndarray:
         """Crops of an (B, H) index array, as a (B, H, S, S, 3) array."""
@@ -763,18 +975,40 @@ class Dataset:
         if not self.has_views:
             raise DatasetError(f"dataset {self.name!r} has no views.npy; rebuild it with this "
                                "pedbench (pedbench build nuscenes ...)")
-        return self._load(VIEWS)
+        views = self._load(VIEWS)
+        if not np.isfinite(views).all():
+            row = int(np.flatnonzero(~np.isfinite(views).all(axis=1))[0])
+            raise DatasetError(f"{self.path / VIEWS}: crop row {row} has a non-finite view; "
+                               "rebuild the dataset")
+        return views
 
     def views_for(self, index: NDArrayI64) -> np.ndarray:
         """Views of an (B, H) index array, as a (B, H, 3) array."""
         return self.views[index]
 
     def table(self, name: str) -> pd.DataFrame:
-        path = self.path / f"{name}.parquet"
+        path = self._check_hash(f"{name}.parquet")
         try:
-            return pd.read_parquet(path)
+            table = pd.read_parquet(path)
         except Exception as exc:  # pyarrow raises several types for corrupt files
             raise DatasetError(f"{path}: unreadable table ({exc})") from None
+        if "track_id" not in table.columns:
+            raise DatasetError(f"{path}: the table has no 'track_id' column; rebuild the dataset")
+        return table
+
+    def skipped_images(self) -> list[tuple[str, str]]:
+        """(file, reason) of every source image the build skipped (empty when none was)."""
+        if SKIPPED_IMAGES not in self.manifest["files"]:
+            return []
+        path = self._check_hash(SKIPPED_IMAGES)
+        try:
+            rows = list(csv.reader(io.StringIO(path.read_text("utf-8"))))
+        except (OSError, UnicodeDecodeError, csv.Error) as exc:
+            raise DatasetError(f"{path}: unreadable ({exc}); rebuild the dataset") from None
+        if not rows or rows[0] != list(SKIPPED_COLUMNS) or any(len(r) != 2 for r in rows[1:]):
+            raise DatasetError(f"{path}: expected a CSV of {', '.join(SKIPPED_COLUMNS)}; "
+                               "rebuild the dataset")
+        return [(file, reason) for file, reason in rows[1:]]
 
     def verify(self, progress: bool = False) -> list[str]:
         """Every problem found, one line each (empty when the dataset is intact)."""
@@ -784,19 +1018,89 @@ class Dataset:
             from tqdm import tqdm
 
             entries = tqdm(entries, desc="verify", unit="file")
+        passed = {}
         for rel, entry in entries:
             path = self.path / rel
             if not path.is_file():
                 problems.append(f"{path}: missing")
             elif path.stat().st_size != entry["bytes"]:
                 problems.append(f"{path}: {path.stat().st_size} bytes, expected {entry['bytes']}")
-            elif sha256_file(path) != entry["sha256"]:
+            elif (check := hash_check(path)).sha256 != entry["sha256"]:
                 problems.append(f"{path}: SHA-256 differs from the manifest (corrupt or edited)")
+            elif (problem := self._header_problem(rel)) is not None:
+                problems.append(f"{path}: {problem}")
+            else:
+                passed[rel] = check
+        verified.remember(self.path, passed)
         listed = set(self.manifest["files"]) | {MANIFEST}
         for path in sorted(p for p in self.path.rglob("*") if p.is_file()):
             if path.relative_to(self.path).as_posix() not in listed:
                 problems.append(f"{path}: not listed in the manifest (foreign file)")
         return problems
+
+    def _header_problem(self, rel: str) -> str | None:
+        """What is wrong with the .npy header of ``rel`` against the manifest, if anything."""
+        if rel not in self._expected_arrays:
+            return None
+        try:
+            with open(self.path / rel, "rb") as handle:
+                version = np.lib.format.read_magic(handle)
+                read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                        else np.lib.format.read_array_header_2_0)
+                shape, _, dtype = read(handle)
+        except _NPY_ERRORS as exc:
+            return f"unreadable .npy header ({exc})"
+        return self._array_problem(rel, shape, dtype)
+
+
+def _manifest_problem(m: Mapping[str, Any]) -> str | None:
+    """The first manifest field of the wrong type or out of range, as a phrase."""
+    def whole(low: int) -> Callable[[Any], bool]:
+        return lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= low
+
+    def number(v: Any) -> bool:
+        return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+    rules: list[tuple[str, Callable[[Any], bool], str]] = [
+        ("name", lambda v: isinstance(v, str) and bool(v), "a non-empty string"),
+        ("rate_hz", lambda v: number(v) and v > 0, "a positive number of samples per second"),
+        ("history_steps", whole(1), "a whole number >= 1"),
+        ("future_steps", whole(1), "a whole number >= 1"),
+        ("horizons_s", lambda v: isinstance(v, list) and bool(v) and all(
+            number(h) and h > 0 for h in v), "a non-empty list of positive seconds"),
+        ("crop_size", lambda v: v is None or whole(1)(v), "null or a whole number of pixels"),
+        ("keypoints", lambda v: v is None or isinstance(v, dict), "null or an object"),
+        ("counts", lambda v: isinstance(v, dict) and all(s in v for s in SPLITS) and all(
+            whole(0)(v[k]) for k in (*SPLITS, "motion_changes", "crops", *(m.get("subsets") or
+                                                                           ())) if k in v),
+         "an object with whole numbers >= 0 for " + ", ".join(SPLITS)
+         + " and each evaluation set"),
+        ("files", lambda v: isinstance(v, dict) and all(
+            _is_file_entry(rel, e) for rel, e in v.items()),
+         "an object of relative path -> {sha256: 64 hex digits, bytes: a whole number}"),
+        ("subsets", lambda v: isinstance(v, dict) and all(
+            isinstance(k, str) and k.isidentifier() and isinstance(d, dict)
+            for k, d in v.items()), "an object of evaluation-set name -> definition"),
+        ("source", lambda v: isinstance(v, dict), "an object"),
+        ("builder", lambda v: isinstance(v, dict), "an object"),
+    ]
+    for field, valid, what in rules:
+        if field in m and not valid(m[field]):
+            shown = repr(m[field])
+            shown = shown if len(shown) <= 60 else shown[:57] + "..."
+            return f"field {field!r} must be {what}, got {shown}"
+    return None
+
+
+def _is_file_entry(rel: Any, entry: Any) -> bool:
+    if not isinstance(rel, str) or not isinstance(entry, dict):
+        return False
+    parts = rel.split("/")
+    digest, size = entry.get("sha256"), entry.get("bytes")
+    return (rel != MANIFEST and "" not in parts and ".." not in parts and "." not in parts
+            and "\\" not in rel and isinstance(digest, str) and len(digest) == 64
+            and all(c in "0123456789abcdef" for c in digest)
+            and isinstance(size, int) and not isinstance(size, bool) and size >= 0)
 
 
 def open_dataset(path: Path | str) -> Dataset:

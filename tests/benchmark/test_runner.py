@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +11,7 @@ import pytest
 
 from benchmark import checkpoints, registry, runner
 from benchmark.data.format import open_dataset
+from benchmark.errors import PedbenchError
 from benchmark.protocol import Forecast, ForecastError, History
 from benchmark.registry import PluginInfo
 from benchmark.results import evaluation_sets, read_instances, read_record
@@ -250,3 +252,20 @@ def test_closest_mode_is_taken_at_the_last_horizon_of_the_manifest(tmp_path, mon
     assert (scores.closest == 0).all()
     record = _run(eth_like, tmp_path).record
     assert record["evaluations"]["full"]["calibration"]["horizon"] == "4.8"
+
+
+@pytest.mark.parametrize(("source", "why"), [
+    ({"format": "nuscenes", "version": "v1.0-mini"},
+     "its test split is made of the official nuScenes val scenes, and none of its val scenes "
+     "gave a prediction instance"),
+    ({"kind": "test"}, "its test split is empty; rebuild it with test instances"),
+])
+def test_an_empty_test_split_is_one_sentence_before_training(tmp_path, fake, source, why):
+    path = write_tiny_dataset(tmp_path / "ds", crop_size=None,
+                              counts={"train": 8, "val": 4, "test": 0})
+    manifest = json.loads((path / "manifest.json").read_text())
+    (path / "manifest.json").write_text(json.dumps({**manifest, "source": source}))
+    with pytest.raises(PedbenchError, match=r"^dataset 'tiny' has no test instances, so there "
+                                            r"is nothing to evaluate: " + re.escape(why)):
+        _run(open_dataset(path), tmp_path)
+    assert fake[0].fits == [], "trained for a dataset with nothing to evaluate"

@@ -147,7 +147,8 @@ def finish_as_copy_of(writer: DatasetWriter, a):
     for name in ("tracks", "frames"):
         writer.write_table(name, a.table(name))
     return writer.finish(source=a.manifest["source"], builder={}, rate_hz=10, history_steps=10,
-                         future_steps=30, horizons_s=[1.0, 2.0, 3.0])
+                         future_steps=30, horizons_s=[1.0, 2.0, 3.0],
+                         views=a.views if a.has_views else None)
 
 
 def test_sealed_crops_are_hashed_in_the_background_to_the_same_manifest(tmp_path):
