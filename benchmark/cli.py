@@ -154,6 +154,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
     print(report.compare_table(differences, a.name, b.name))
     if note:
         print(f"note: {note} (as in the paper's table)")
+    if differences and differences[0].n < compare.MIN_PAIRED_INSTANCES:
+        print(f"note: no verdict from {differences[0].n} paired instances; a verdict needs at "
+              f"least {compare.MIN_PAIRED_INSTANCES}")
     return 0
 
 
@@ -392,7 +395,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p, train=True)
     p.set_defaults(func=cmd_train)
 
-    p = sub.add_parser("compare", help="paired bootstrap differences with 95 %% intervals")
+    p = sub.add_parser("compare", help="paired bootstrap differences with 95 %% intervals",
+                       description="Paired bootstrap differences A - B with 95 %% intervals, "
+                       "from the stored per-instance values. Every verdict states the number n "
+                       "of paired instances; with fewer than 30 there is no verdict (the "
+                       "difference and interval are still shown).")
     p.add_argument("--predictor", action="append", required=True, help="A, then B")
     _add_common(p, results=True)
     p.add_argument("--subset", default="full",

@@ -6,6 +6,12 @@ re-run is needed. Unimodal predictors have no predRMS/expRMS/minADE/minFDE; as i
 paper's table, their RMS stands for predRMS and expRMS and their ADE/FDE for minADE/minFDE.
 NLL needs covariances on both sides. Any evaluation set both records hold can be compared;
 an empty one (n = 0, possible on small data) has nothing to compare.
+
+Every verdict ("A better", "B better", "no clear difference") states the number n of paired
+instances it rests on, and below :data:`MIN_PAIRED_INSTANCES` (30) there is no verdict at
+all: the difference and its interval are still shown, but a bootstrap over a handful of
+instances understates its own uncertainty (its interval is too narrow), so a claim that one
+predictor is better would not be supported.
 """
 
 from __future__ import annotations
@@ -25,6 +31,8 @@ from benchmark.results import evaluation_sets, read_instances, read_record, reco
 
 RESAMPLES = 2000
 SEED = 0
+#: The fewest paired instances a verdict may rest on (see the module docstring).
+MIN_PAIRED_INSTANCES = 30
 
 
 @dataclass(frozen=True)
@@ -41,6 +49,21 @@ class Difference:
 
     def as_json(self) -> dict[str, Any]:
         return {"difference": self.difference, "ci95": list(self.ci95), "n": self.n}
+
+    def verdict(self, a: str, b: str) -> str:
+        """Which of predictors ``a`` and ``b`` is better on this metric, with the number of
+        paired instances; no verdict below :data:`MIN_PAIRED_INSTANCES`."""
+        if self.n < MIN_PAIRED_INSTANCES:
+            return f"no verdict: n = {self.n} < {MIN_PAIRED_INSTANCES}"
+        lo, hi = self.ci95
+        lower_is_better = metrics.METRICS[self.metric].lower_is_better
+        if hi < 0:
+            winner = a if lower_is_better else b
+        elif lo > 0:
+            winner = b if lower_is_better else a
+        else:
+            return f"no clear difference (n = {self.n})"
+        return f"{winner} better (n = {self.n})"
 
 
 @dataclass(frozen=True)

@@ -68,15 +68,6 @@ def _calibration_line(record: Mapping[str, Any]) -> str:
 def compare_table(differences: Sequence[Difference], a: str, b: str) -> str:
     rows = [[d.metric, f"{float(d.horizon):g} s", f"{d.value_a:.3f}", f"{d.value_b:.3f}",
              f"{d.difference:+.3f}", f"[{d.ci95[0]:+.3f}, {d.ci95[1]:+.3f}]",
-             _verdict(d, a, b), d.n] for d in differences]
-    header = ["metric", "horizon", a, b, f"{a} − {b}", "95 % CI", "", "n"]
+             d.verdict(a, b)] for d in differences]
+    header = ["metric", "horizon", a, b, f"{a} − {b}", "95 % CI", "verdict"]
     return tabulate(rows, header, disable_numparse=True)
-
-
-def _verdict(d: Difference, a: str, b: str) -> str:
-    lo, hi = d.ci95
-    if hi < 0:
-        return f"{a} better" if METRICS[d.metric].lower_is_better else f"{b} better"
-    if lo > 0:
-        return f"{b} better" if METRICS[d.metric].lower_is_better else f"{a} better"
-    return "no clear difference"

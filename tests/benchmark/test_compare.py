@@ -99,3 +99,40 @@ def test_an_empty_set_is_said_to_be_empty(tmp_path):
     with pytest.raises(ResultError, match=r"^evaluation set 'late_start' of dataset "
                                           r"'synthetic' is empty \(n = 0\)"):
         compare.load_side(tmp_path, "synthetic", "a", "late_start")
+
+
+@pytest.mark.parametrize(("n", "shift", "verdict"), [
+    (50, -0.5, "a better (n = 50)"),
+    (50, 0.5, "b better (n = 50)"),
+    (50, 0.0, "no clear difference (n = 50)"),
+    (compare.MIN_PAIRED_INSTANCES, -0.5, "a better (n = 30)"),
+    (compare.MIN_PAIRED_INSTANCES - 1, -0.5, "no verdict: n = 29 < 30"),
+    (5, -0.5, "no verdict: n = 5 < 30"),
+])
+def test_every_verdict_states_n_and_none_is_given_below_the_minimum(tmp_path, n, shift,
+                                                                    verdict):
+    rng = np.random.default_rng(1)
+    base = rng.random(N) + 1.0
+    noise = rng.normal(0.0, 0.3, N) if shift == 0.0 else np.zeros(N)
+    ids = np.arange(N, dtype=np.int64)
+    _store(tmp_path, "a", base + shift + noise, unimodal=True)
+    _store(tmp_path, "b", base, unimodal=True, ids=np.where(ids < n, ids, ids + 1000))
+    a, b = (compare.load_side(tmp_path, "synthetic", p, "full") for p in "ab")
+    differences = compare.compare(a, b, metric_names=["ADE"], horizons=[3.0])
+    assert [d.verdict("a", "b") for d in differences] == [verdict]
+
+
+def test_the_command_line_gives_no_verdict_from_a_handful_of_instances(tmp_path, capsys):
+    from benchmark.cli import main
+
+    _store(tmp_path, "cv", np.ones(N), unimodal=True)
+    _store(tmp_path, "da", np.full(N, 2.0), unimodal=True)
+    assert main(["--no-progress", "compare", "--predictor", "cv", "--predictor", "da",
+                 "--results", str(tmp_path), "--subset", "motion_changes"]) == 0
+    out = capsys.readouterr().out
+    assert "paired bootstrap over 10 common test instances" in out
+    assert " better" not in out and out.count("no verdict: n = 10 < 30") == 9  # 3 metrics x 3 s
+    assert "note: no verdict from 10 paired instances; a verdict needs at least 30" in out
+    assert main(["--no-progress", "compare", "--predictor", "cv", "--predictor", "da",
+                 "--results", str(tmp_path)]) == 0
+    assert capsys.readouterr().out.count("cv better (n = 50)") == 9
