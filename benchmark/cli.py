@@ -396,7 +396,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("compare", help="paired bootstrap differences with 95 %% intervals",
-                       description="Paired bootstrap differences A - B with 95 %% intervals, "
+                       description="Paired bootstrap differences A - B with 95 % intervals, "
                        "from the stored per-instance values. Every verdict states the number n "
                        "of paired instances; with fewer than 30 there is no verdict (the "
                        "difference and interval are still shown).")

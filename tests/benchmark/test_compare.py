@@ -136,3 +136,12 @@ def test_the_command_line_gives_no_verdict_from_a_handful_of_instances(tmp_path,
     assert main(["--no-progress", "compare", "--predictor", "cv", "--predictor", "da",
                  "--results", str(tmp_path)]) == 0
     assert capsys.readouterr().out.count("cv better (n = 50)") == 9
+
+
+def test_the_minimum_is_stated_in_the_help(capsys):
+    from benchmark.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["compare", "--help"])
+    assert f"with fewer than {compare.MIN_PAIRED_INSTANCES} there is no verdict" in \
+        " ".join(capsys.readouterr().out.split())
