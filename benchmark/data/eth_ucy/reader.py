@@ -3,9 +3,11 @@
 Fields are separated by tabs in the published files; any run of whitespace is accepted so
 that space-separated copies read the same. Every field must be a finite number, frame and
 pedestrian ids must be whole numbers (``780`` and ``780.0`` are both fine), and rows must
-come in non-decreasing frame order. A violation is a :class:`DatasetError` naming the file
-and the line: the published files have none, so one means a damaged or foreign file, and
-guessing a repair would silently change the benchmark.
+come in non-decreasing frame order. Coordinates must lie within :data:`MAX_ABS_COORDINATE_M`
+of the origin (a finite 1e300 would overflow every distance computed from it). A violation
+is a :class:`DatasetError` naming the file and the line: the published files have none, so
+one means a damaged or foreign file, and guessing a repair would silently change the
+benchmark.
 """
 
 from __future__ import annotations
@@ -19,6 +21,9 @@ from benchmark.errors import DatasetError
 from benchmark.protocol import NDArrayF64, NDArrayI64
 
 COLUMNS = ("frame_id", "ped_id", "x", "y")
+#: The largest |x| or |y| accepted, metres: far beyond any recorded scene (the published
+#: ones span tens of metres), far below where squared distances overflow.
+MAX_ABS_COORDINATE_M = 1e6
 
 
 @dataclass(frozen=True)
@@ -98,6 +103,14 @@ def _check_finite(values: NDArrayF64, lines: NDArrayI64, name: str) -> None:
         raise DatasetError(
             f"{name}, line {lines[row]}: {COLUMNS[column]} is {float(values[row, column])!r}, "
             "expected a finite number"
+        )
+    far = np.argwhere(np.abs(values[:, 2:]) > MAX_ABS_COORDINATE_M)
+    if len(far):
+        row, column = far[0]
+        raise DatasetError(
+            f"{name}, line {lines[row]}: {COLUMNS[2 + column]} is "
+            f"{float(values[row, 2 + column])!r} m, beyond the {MAX_ABS_COORDINATE_M:g} m "
+            "any scene could span"
         )
 
 

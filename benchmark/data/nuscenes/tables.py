@@ -42,6 +42,9 @@ from benchmark.data.nuscenes.jsontable import read_table
 from benchmark.errors import DatasetError
 
 PEDESTRIAN_PREFIX = "human.pedestrian."
+#: The largest magnitude of a translation, size or quaternion element accepted: no map is
+#: 1000 km across, and squared distances of larger values lose all precision or overflow.
+MAX_ABS_VALUE = 1e6
 TABLES = ("category", "instance", "sensor", "calibrated_sensor", "scene", "sample",
           "sample_annotation", "sample_data", "ego_pose")
 
@@ -150,7 +153,8 @@ def _lookup(reader: _Reader, table: str, field: str, values: pd.Series,
 
 def _split(frame: pd.DataFrame, field: str, names: Sequence[str], reader: _Reader,
            table: str) -> None:
-    """Replace a list-valued column by one float column per element."""
+    """Replace a list-valued column by one float column per element (finite, and within
+    :data:`MAX_ABS_VALUE`: JSON readers accept NaN, Infinity and 1e300)."""
     values = frame.pop(field).tolist()
     try:
         array = np.asarray(values, dtype=np.float64).reshape(len(values), len(names))
@@ -158,6 +162,15 @@ def _split(frame: pd.DataFrame, field: str, names: Sequence[str], reader: _Reade
         raise DatasetError(
             f"{reader.path(table)}: field {field!r} must hold {len(names)} numbers per record"
         ) from None
+    bad = np.flatnonzero(~(np.abs(array) <= MAX_ABS_VALUE).all(axis=1))
+    if len(bad):
+        row = int(bad[0])
+        token = frame["token"].iloc[row] if "token" in frame else row
+        raise DatasetError(
+            f"{reader.path(table)}: record {token!r} of table {table!r} has {field} "
+            f"{values[row]}; expected finite numbers within {MAX_ABS_VALUE:g} (metres for "
+            "positions)"
+        )
     for i, name in enumerate(names):
         frame[name] = array[:, i]
 

@@ -97,6 +97,28 @@ def test_malformed_field(dataroot: Path) -> None:
         NuScenesTables.load(dataroot, VERSION)
 
 
+@pytest.mark.parametrize(("table", "field", "value", "shown"), [
+    ("sample_annotation", "translation", [float("nan"), 1.0, 0.0], r"\[nan, 1\.0, 0\.0\]"),
+    ("sample_annotation", "size", [0.6, float("inf"), 1.7], r"\[0\.6, inf, 1\.7\]"),
+    ("ego_pose", "translation", [1e300, 0.0, 0.0], r"\[1e\+300, 0\.0, 0\.0\]"),
+    ("calibrated_sensor", "rotation", [1.0, 0.0, 0.0, float("-inf")],
+     r"\[1\.0, 0\.0, 0\.0, -inf\]"),
+])
+def test_non_finite_or_huge_numbers_are_refused_naming_the_record(dataroot: Path, table,
+                                                                  field, value, shown) -> None:
+    tokens = []
+
+    def change(rows):
+        rows[0][field] = value
+        tokens.append(rows[0]["token"])
+
+    edit(dataroot, table, change)
+    with pytest.raises(DatasetError, match=rf"{table}\.json: record '{tokens[0]}' of table "
+                                           rf"'{table}' has {field} {shown}; expected finite "
+                                           r"numbers within 1e\+06"):
+        NuScenesTables.load(dataroot, VERSION)
+
+
 def test_repeated_token(dataroot: Path) -> None:
     edit(dataroot, "sample", lambda rows: rows.append(dict(rows[3])))
     with pytest.raises(DatasetError, match=r"sample\.json: token .* appears twice in table "
