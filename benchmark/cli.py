@@ -241,6 +241,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
 def cmd_build(args: argparse.Namespace) -> int:
     if args.source == "nuscenes":
+        from benchmark.data.info import skipped_images_note
         from benchmark.data.nuscenes import build
 
         thresholds = {k: v for k, v in (
@@ -251,6 +252,9 @@ def cmd_build(args: argparse.Namespace) -> int:
                         stride=args.stride, crop_size=args.crop_size, workers=args.workers,
                         seed=args.seed, name=args.name, progress=not args.no_progress,
                         pose_backend=args.pose, **thresholds)
+        note = skipped_images_note(dataset)
+        if note:
+            print(note, file=sys.stderr)
         print(f"{dataset.path} (fingerprint {dataset.fingerprint[:12]})")
         return 0
     from benchmark.data import eth_ucy
@@ -451,10 +455,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--anchor", default="all", choices=["all", "keyframe"],
                    help="keyframe: the causal variant (t0 only at keyframes)")
     b.add_argument("--stride", type=int, default=1, help="steps between instances")
-    b.add_argument("--crop-size", type=int, default=96)
+    b.add_argument("--crop-size", type=int, default=96,
+                   help="side of the stored square crops, 8 to 512 pixels (default 96)")
     b.add_argument("--workers", type=int, default=max(1, min(os.cpu_count() or 1, 8)),
-                   help="processes that decode and cut scenes (default: the cores, at most 8); "
-                   "the dataset is identical for any number")
+                   help="processes that decode and cut scenes (default: the cores, at most 8; "
+                   "never more than the cores or the scenes); the dataset is identical for any "
+                   "number")
     b.add_argument("--name", help="dataset name (default: the output folder's name)")
     b.add_argument("--seed", type=int, default=0, help="seed of the train/val division")
     b.add_argument("--min-box-height-px", type=float,

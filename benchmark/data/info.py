@@ -6,7 +6,7 @@ import json
 
 from tabulate import tabulate
 
-from benchmark.data.format import SPLITS, Dataset
+from benchmark.data.format import SKIPPED_IMAGES, SPLITS, Dataset
 
 
 def describe(dataset: Dataset) -> str:
@@ -35,6 +35,24 @@ def describe(dataset: Dataset) -> str:
     other = {k: v for k, v in counts.items() if k not in (*SPLITS, "motion_changes", "crops")}
     if other:
         lines += ["", "other counts: " + json.dumps(other, sort_keys=True)]
+    skipped = dataset.skipped_images()
+    if skipped:
+        lines += ["", f"skipped images: {len(skipped)}, each named with its reason in "
+                      f"{dataset.path / SKIPPED_IMAGES}"]
     lines += ["", "source:  " + json.dumps(m["source"], sort_keys=True),
               "builder: " + json.dumps(m["builder"], sort_keys=True)]
+    return "\n".join(lines)
+
+
+def skipped_images_note(dataset: Dataset, first: int = 5) -> str | None:
+    """A few lines for the end of a build: how many source images were skipped, where they
+    are listed, and the first ``first`` of them (None when none was skipped)."""
+    skipped = dataset.skipped_images()
+    if not skipped:
+        return None
+    lines = [f"pedbench: {len(skipped)} camera image(s) could not be used and were skipped; "
+             f"all are listed in {dataset.path / SKIPPED_IMAGES}:"]
+    lines += [f"  {file} ({reason})" for file, reason in skipped[:first]]
+    if len(skipped) > first:
+        lines.append(f"  ... and {len(skipped) - first} more")
     return "\n".join(lines)

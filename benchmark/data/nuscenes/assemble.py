@@ -105,7 +105,8 @@ def assemble(scenes: Sequence[FinishedScene], crops: CropFile, out: Path, *, nam
     """Write the dataset at ``out`` from the finished scenes (any order; sorted here) and the
     finished crops file, which is moved into the dataset; a failure leaves no partial
     dataset. With ``initiations`` (behaviour truth, synthetic dataroots only) the dataset
-    gets the ``initiation`` evaluation set."""
+    gets the ``initiation`` evaluation set. The images the scenes skipped are listed in
+    ``skipped_images.csv``, in scene order."""
     scenes = sorted(scenes, key=lambda s: (s.name, s.folder.name))
     first_rows = _first_crop_rows(scenes)
     with DatasetWriter(out, name=name, crop_size=crops.crop_size) as writer:
@@ -118,6 +119,8 @@ def assemble(scenes: Sequence[FinishedScene], crops: CropFile, out: Path, *, nam
                 "initiation": (in_window, INITIATION_DEFINITION)}
             views = np.concatenate([np.load(s.folder / VIEWS) for s in scenes]) if scenes \
                 else np.zeros((0, 3))
+            writer.write_skipped_images([(file, reason) for s in scenes
+                                         for file, reason in s.summary["skipped_images"]])
             return writer.finish(source=source, builder=builder, rate_hz=rate_hz,
                                  history_steps=history_steps, future_steps=future_steps,
                                  horizons_s=horizons_s, counts=counts, subsets=subsets,

@@ -17,17 +17,33 @@ rename, so a build needs free disk for about the dataset's size. Results do not 
 
 A synthetic dataroot (``benchmark.data.synthetic``) is treated exactly like real nuScenes;
 its ``synthetic_config.json`` is recorded in the manifest's source.
+
+Before any work starts the options are checked, an ``out`` that holds something other than a
+dataset is refused, and a lock file beside it (``.<out name>.lock``) is taken for the whole
+build, so a second build into the same ``out`` says so at once instead of racing for the
+work folder. At most min(``workers``, cores, scenes) processes start. The workers ignore
+Ctrl-C: the build process handles it, cancels the scenes not yet started and lets the ones
+being cut finish (they are kept for the resumed build), so an interrupt leaves neither
+worker tracebacks nor a hung pool; a worker also ends when the build process dies, even by
+SIGKILL.
 """
 
 from __future__ import annotations
 
+import ctypes
+import fcntl
 import hashlib
 import json
+import os
 import shutil
+import signal
+import sys
+import threading
+import time
 import warnings
 from collections.abc import Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from contextlib import AbstractContextManager, nullcontext
+from contextlib import contextmanager
 from dataclasses import asdict
 from multiprocessing import get_context
 from pathlib import Path
@@ -35,12 +51,13 @@ from typing import Any
 
 import numpy as np
 
-from benchmark.data.format import CROPS, Dataset, write_json_atomic
+from benchmark.data.format import CROPS, Dataset, check_replaceable, write_json_atomic
 from benchmark.data.nuscenes.assemble import FinishedScene, assemble
 from benchmark.data.nuscenes.cropfile import CropFile
 from benchmark.data.nuscenes.crops import DEFAULT_CROP_SIZE
 from benchmark.data.nuscenes.inputs import SceneInput, scene_inputs
 from benchmark.data.nuscenes.interpolate import GRID_STEP_US
+from benchmark.data.nuscenes.jsontable import read_table
 from benchmark.data.nuscenes.scene import (
     ANCHORS,
     SUMMARY,
@@ -58,7 +75,10 @@ HISTORY_STEPS = 10
 FUTURE_STEPS = 30
 HORIZONS_S = (1.0, 2.0, 3.0)
 #: Bumped whenever a scene's output changes meaning, so old work folders are not reused.
-SCENE_OUTPUT_VERSION = 4
+SCENE_OUTPUT_VERSION = 5
+#: Bounds of the crop side S, pixels: below 8 nothing is visible; above 512 a crop costs
+#: 0.8 MB, more than the camera image's pedestrian ever fills.
+CROP_SIZE_RANGE = (8, 512)
 _SUM_COUNTS = ("pedestrians", "tracks", "kept_views", "images_decoded", "images_missing",
                "images_truncated", "images_unreadable")
 
@@ -87,7 +107,8 @@ def build(
         anchor: ``"all"`` (t0 at every 10 Hz step) or ``"keyframe"`` (the causal variant).
         stride: grid steps (``all``) or usable keyframes (``keyframe``) between instances.
         crop_size: S, the side of the stored crops, pixels.
-        workers: processes that cut scenes (1: this process does).
+        workers: processes that cut scenes (1: this process does); at most the cores and the
+            scenes are used.
         seed: seed of the train/val division.
         name: dataset name in the manifest (default: the folder name of ``out``).
         progress: show a progress bar.
@@ -97,35 +118,39 @@ def build(
         **thresholds: view thresholds, see :class:`ViewThresholds`.
     """
     dataroot, out = Path(dataroot), Path(out)
+    check_replaceable(out)
     settings = _settings(anchor, stride, crop_size, workers, thresholds)
     if pose_backend is not None:
         _check_pose(pose_backend, dataroot, version)
-    with _worker_pool(workers) as pool:
-        tables = NuScenesTables.load(dataroot, version)
-        scenes, skipped = _scenes_with_a_split(tables)
-        source = _source(tables)
-        builder = _builder_options(settings, seed)
-        work = _work_folder(out, {"source": source, "builder": builder,
-                                  "scene_output_version": SCENE_OUTPUT_VERSION})
-        finished = [FinishedScene(name_, work / "scenes" / token, role)
-                    for token, (name_, role) in scenes.items()]
-        crops = CropFile(work / CROPS, crop_size)
-        if not crops.path.is_file():  # scenes marked done without their crops are not done
-            shutil.rmtree(work / "scenes", ignore_errors=True)
-            crops.create()
-        _run_scenes(tables, finished, settings, crops, pool, workers=workers,
-                    progress=progress)
-    crops.finish(sum(f.summary["crop_rows"]["count"] for f in finished))
-    dataset = assemble(finished, crops, out, name=name or out.name, seed=seed,
-                       history_steps=HISTORY_STEPS, future_steps=FUTURE_STEPS,
-                       horizons_s=HORIZONS_S, rate_hz=1e6 / GRID_STEP_US, source=source,
-                       builder=builder, counts=_counts(finished, skipped),
-                       initiations=_initiations(tables))
-    shutil.rmtree(work, ignore_errors=True)
-    if pose_backend is not None:
-        from benchmark.data.keypoints import add_keypoints
+    workers = worker_count(workers, _scene_count(dataroot, version))
+    with _build_lock(out):
+        with _worker_pool(workers) as pool:
+            tables = NuScenesTables.load(dataroot, version)
+            scenes, skipped = _scenes_with_a_split(tables)
+            source = _source(tables)
+            builder = _builder_options(settings, seed)
+            work = _work_folder(out, {"source": source, "builder": builder,
+                                      "scene_output_version": SCENE_OUTPUT_VERSION})
+            finished = [FinishedScene(name_, work / "scenes" / token, role)
+                        for token, (name_, role) in scenes.items()]
+            crops = CropFile(work / CROPS, crop_size)
+            if not crops.path.is_file():  # scenes marked done without their crops are not done
+                shutil.rmtree(work / "scenes", ignore_errors=True)
+                crops.create()
+            _run_scenes(tables, finished, settings, crops, pool, workers=workers,
+                        progress=progress)
+        crops.finish(sum(f.summary["crop_rows"]["count"] for f in finished))
+        dataset = assemble(finished, crops, out, name=name or out.name, seed=seed,
+                           history_steps=HISTORY_STEPS, future_steps=FUTURE_STEPS,
+                           horizons_s=HORIZONS_S, rate_hz=1e6 / GRID_STEP_US, source=source,
+                           builder=builder, counts=_counts(finished, skipped),
+                           initiations=_initiations(tables))
+        shutil.rmtree(work, ignore_errors=True)
+        if pose_backend is not None:
+            from benchmark.data.keypoints import add_keypoints
 
-        dataset = add_keypoints(dataset, pose_backend, dataroot=dataroot, progress=progress)
+            dataset = add_keypoints(dataset, pose_backend, dataroot=dataroot,
+                                    progress=progress)
     return dataset
 
 
@@ -161,17 +186,47 @@ def _scenes_with_a_split(tables: NuScenesTables) -> tuple[dict[str, tuple[str, s
     if not scenes:
         raise DatasetError(f"{tables.dataroot / tables.version}: no scene is an official "
                            "nuScenes train or val scene, so no split can be formed")
+    if all(role != "test" for _, role in scenes.values()):
+        warnings.warn(f"{tables.dataroot / tables.version}: no scene is an official nuScenes "
+                      "val scene, so the test split will be empty and the dataset cannot be "
+                      "evaluated (it can still train)", stacklevel=3)
     return scenes, skipped
+
+
+def _scene_count(dataroot: Path, version: str) -> int | None:
+    """Scenes with a split, from ``scene.json`` alone (None when it cannot be read: the
+    table reader then says why)."""
+    try:
+        names = read_table(dataroot / version / "scene.json", ["name"], table="scene")["name"]
+    except DatasetError:
+        return None
+    return sum(scene_role(str(name)) is not None for name in names)
+
+
+def _cores() -> int:
+    """The cores this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def worker_count(requested: int, scenes: int | None) -> int:
+    """The processes to start: at most one per core and one per scene (more would only cost
+    memory: each holds a scene's inputs and OpenCV)."""
+    return max(1, min(requested, _cores(), requested if scenes is None else max(scenes, 1)))
 
 
 def _settings(anchor: str, stride: int, crop_size: int, workers: int,
               thresholds: dict[str, float]) -> SceneSettings:
     if anchor not in ANCHORS:
         raise DatasetError(f"unknown anchor {anchor!r}; expected one of {', '.join(ANCHORS)}")
-    for label, value, low in (("stride", stride, 1), ("crop size", crop_size, 8),
-                              ("workers", workers, 1)):
+    for label, value, low in (("stride", stride, 1), ("workers", workers, 1)):
         if int(value) != value or value < low:
             raise DatasetError(f"{label} must be an integer >= {low}, got {value!r}")
+    low, high = CROP_SIZE_RANGE
+    if int(crop_size) != crop_size or not low <= crop_size <= high:
+        raise DatasetError(f"crop size must be an integer from {low} to {high} pixels, got "
+                           f"{crop_size!r}")
     return SceneSettings(anchor=anchor, stride=int(stride), crop_size=int(crop_size),
                          history_steps=HISTORY_STEPS, future_steps=FUTURE_STEPS,
                          thresholds=ViewThresholds.from_options(thresholds))
@@ -258,16 +313,71 @@ def _planned(finished: list[FinishedScene], inputs: Iterator[SceneInput],
         first_row += planned.crop_rows
 
 
-def _worker_pool(workers: int) -> AbstractContextManager[ProcessPoolExecutor | None]:
+@contextmanager
+def _build_lock(out: Path) -> Iterator[None]:
+    """Hold ``<out parent>/.<out name>.lock`` for the whole build; a second build into the
+    same ``out`` is refused at once, naming the process that holds it."""
+    path = out.with_name(f".{out.name}.lock")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    while True:
+        handle = open(path, "a+")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "?"
+            handle.close()
+            raise DatasetError(f"another 'pedbench build' into {out} is running (process "
+                               f"{holder}); wait for it to end, or choose another --out") from None
+        try:  # the lock holds only if the previous holder did not remove the file meanwhile
+            if os.stat(path).st_ino == os.fstat(handle.fileno()).st_ino:
+                break
+        except FileNotFoundError:
+            pass
+        handle.close()
+    try:
+        handle.truncate(0)
+        handle.write(f"{os.getpid()}\n")
+        handle.flush()
+        yield
+    finally:
+        path.unlink(missing_ok=True)
+        handle.close()
+
+
+@contextmanager
+def _worker_pool(workers: int) -> Iterator[ProcessPoolExecutor | None]:
     """``workers`` processes (none for 1), started now so that they import while this
-    process loads the tables."""
+    process loads the tables. On an error or Ctrl-C the scenes not yet started are cancelled
+    and the ones being cut finish, so the pool always shuts down."""
     if workers == 1:
-        return nullcontext()
+        yield None
+        return
     pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"),
-                               initializer=_init_worker)
-    for _ in range(workers):
-        pool.submit(int)  # each submission starts one more process until there are enough
-    return pool
+                               initializer=_init_worker, initargs=(os.getpid(),))
+    try:
+        for _ in range(workers):
+            _submit(pool, int)  # each submission starts one more process until there are enough
+        yield pool
+    except BaseException as exc:
+        if isinstance(exc, KeyboardInterrupt):
+            print("pedbench: interrupted; letting the scenes being cut finish (they are kept "
+                  "for the next run)", file=sys.stderr)
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+
+
+def _submit(pool: ProcessPoolExecutor, fn, *args) -> Future:
+    """``pool.submit`` with Ctrl-C ignored meanwhile, so that a worker it starts inherits the
+    ignored signal from its first instruction (not only once its initializer runs)."""
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) \
+        if threading.current_thread() is threading.main_thread() else None
+    try:
+        return pool.submit(fn, *args)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
 
 
 def _run_scenes(tables: NuScenesTables, finished: list[FinishedScene], settings: SceneSettings,
@@ -288,20 +398,15 @@ def _run_scenes(tables: NuScenesTables, finished: list[FinishedScene], settings:
                 cut_scene(scene, planned, settings, crops, first_row, folder)
                 bar.update()
             return
-        pending: set[Future] = set()
-        try:
-            for scene, planned, first_row, folder in jobs:
-                # A bounded queue keeps only a few scenes' inputs and plans in memory.
-                if len(pending) >= 2 * workers:
-                    pending = _collect(pending, bar)
-                pending.add(pool.submit(cut_scene, scene, planned, settings, crops,
-                                        first_row, folder))
-            while pending:
+        pending: set[Future] = set()  # an error or Ctrl-C here: the pool cancels the rest
+        for scene, planned, first_row, folder in jobs:
+            # A bounded queue keeps only a few scenes' inputs and plans in memory.
+            if len(pending) >= 2 * workers:
                 pending = _collect(pending, bar)
-        except BaseException:
-            for future in pending:
-                future.cancel()
-            raise
+            pending.add(_submit(pool, cut_scene, scene, planned, settings, crops, first_row,
+                                folder))
+        while pending:
+            pending = _collect(pending, bar)
 
 
 def _collect(pending: set[Future], bar) -> set[Future]:
@@ -312,11 +417,35 @@ def _collect(pending: set[Future], bar) -> set[Future]:
     return rest
 
 
-def _init_worker() -> None:
+def _init_worker(parent: int) -> None:
+    # Ctrl-C reaches every process of the terminal's group; only the build process acts on it.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _end_with(parent)
     import cv2
 
     # One process is one core's worth of work; OpenCV's own threads would oversubscribe.
     cv2.setNumThreads(1)
+
+
+_PR_SET_PDEATHSIG = 1
+
+
+def _end_with(parent: int) -> None:
+    """End this worker when the build process ``parent`` dies, even by SIGKILL: at once on
+    Linux (the kernel's parent-death signal), within a second elsewhere (a watching thread)."""
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+        except (OSError, AttributeError):
+            pass
+    threading.Thread(target=_watch_parent, args=(parent,), name="pedbench-parent-watch",
+                     daemon=True).start()
+
+
+def _watch_parent(parent: int) -> None:
+    while os.getppid() == parent:  # once the parent is gone, another process adopts this one
+        time.sleep(1.0)
+    os._exit(1)
 
 
 def _counts(finished: list[FinishedScene], skipped: list[str]) -> dict[str, int]:

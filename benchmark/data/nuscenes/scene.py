@@ -9,7 +9,8 @@ the dataset from these. Crop rows are local to the
 scene (row ``r`` is row ``first + r`` of the crops file, ``first`` in the summary). The row
 count comes from the plan; when an image turns out unusable its rows are left zero and the
 instances that needed it are dropped, so those rows, and the crops of other views only those
-instances used, stay in the file unreferenced (counted as ``crops_unreferenced``).
+instances used, stay in the file unreferenced (counted as ``crops_unreferenced``); the
+summary names each such image and why it was skipped (``skipped_images``).
 """
 
 from __future__ import annotations
@@ -170,8 +171,9 @@ def cut_scene(scene: SceneInput, planned: ScenePlan, settings: SceneSettings, cr
     tables into ``out_dir`` (replaced atomically; the summary in it marks the scene done, so
     it appears only after every row is written). Returns the summary."""
     windows, cand, plan = planned.windows, planned.candidates, planned.plan
-    crop_of_row, problems, decoded = _cut_crops(scene, cand, planned.crop_order,
-                                                settings.crop_size, crops, first_row)
+    crop_of_row, skipped, decoded = _cut_crops(scene, cand, planned.crop_order,
+                                               settings.crop_size, crops, first_row)
+    problems = Counter(problem for _, problem in skipped)
     if problems:
         # Fewer views can only remove instances (see plan), so every crop the new plan
         # needs is already cut; the other rows stay in the file, unreferenced.
@@ -184,6 +186,7 @@ def cut_scene(scene: SceneInput, planned: ScenePlan, settings: SceneSettings, cr
         np.save(tmp / VIEWS, _views(scene, planned))
         summary["counts"]["images_decoded"] = decoded
         summary["counts"].update({f"images_{p}": problems[p] for p in IMAGE_PROBLEMS})
+        summary["skipped_images"] = [list(pair) for pair in skipped]
         summary["crop_rows"] = {"first": first_row, "count": planned.crop_rows}
         write_json_atomic(tmp / SUMMARY, summary)
         if out_dir.exists():
@@ -210,16 +213,18 @@ def _views(scene: SceneInput, planned: ScenePlan) -> np.ndarray:
 
 
 def _cut_crops(scene: SceneInput, cand: _Candidates, order: np.ndarray, size: int,
-               crops: CropFile, first_row: int) -> tuple[np.ndarray, Counter, int]:
+               crops: CropFile, first_row: int
+               ) -> tuple[np.ndarray, list[tuple[str, str]], int]:
     """Decode each image the crop rows ``order`` need once and write its crops at their rows.
 
     Returns the scene crop row of each candidate view (-1 without a crop, ``_BAD_IMAGE`` for
-    views whose image is unusable), the count of each image problem and the images decoded.
+    views whose image is unusable), the (file name, problem) of each unusable image in the
+    order met, and the number of images decoded.
     """
     windows = crop_windows(cand.box[order])
     crop_of_row = np.full(len(cand.kept), -1, dtype=np.int64)
     crop_of_row[order] = np.arange(len(order))
-    problems: Counter = Counter()
+    skipped: list[tuple[str, str]] = []
     decoded = 0
     pairs = np.stack([cand.camera[order], cand.image[order]], axis=1)
     bounds = np.flatnonzero(np.any(np.diff(pairs, axis=0) != 0, axis=1)) + 1
@@ -238,12 +243,12 @@ def _cut_crops(scene: SceneInput, cand: _Candidates, order: np.ndarray, size: in
                 for i, (left, top, side) in enumerate(windows[start:end]):
                     cut_square(image, int(left), int(top), int(side), size, out=batch[i])
             else:  # its rows are written as zeros: a resumed build may find a stale crop there
-                problems[problem] += 1
+                skipped.append((str(stream.filenames[img]), problem))
                 crop_of_row[(cand.camera == c) & (cand.image == img)] = _BAD_IMAGE
             crops.write(fd, first_row + int(start), batch)
     finally:
         os.close(fd)
-    return crop_of_row, problems, decoded
+    return crop_of_row, skipped, decoded
 
 
 @dataclass(frozen=True)

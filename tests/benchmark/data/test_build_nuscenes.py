@@ -164,10 +164,21 @@ def test_scene_in_no_official_list_is_skipped_and_counted(dataroot: Path, tmp_pa
     scenes = json.loads(path.read_text())
     scenes[1]["name"] = "scene-9999"
     path.write_text(json.dumps(scenes))
-    with pytest.warns(UserWarning, match="scene-9999"):
+    with pytest.warns(UserWarning) as warned:
         dataset = build(root, VERSION, tmp_path / "ds", progress=False)
+    messages = [str(w.message) for w in warned]
+    assert any("scene-9999" in m for m in messages)
+    assert any("no scene is an official nuScenes val scene, so the test split will be empty"
+               in m for m in messages)
     assert dataset.manifest["counts"]["scenes_without_split"] == 1
     assert dataset.manifest["counts"]["test"] == 0
+    from benchmark.errors import PedbenchError
+    from benchmark.runner import check_test_split
+
+    with pytest.raises(PedbenchError, match="has no test instances, so there is nothing to "
+                                            "evaluate: its test split is made of the official "
+                                            "nuScenes val scenes"):
+        check_test_split(dataset, frozenset({"positions"}))
     scenes[0]["name"] = "scene-9998"
     path.write_text(json.dumps(scenes))
     with pytest.warns(UserWarning), pytest.raises(DatasetError, match="no scene is an official"):
@@ -193,7 +204,8 @@ def test_stride_keeps_every_nth_grid_step(built, dataroot: Path, tmp_path: Path)
 @pytest.mark.parametrize(("options", "message"), [
     ({"anchor": "sometimes"}, "unknown anchor 'sometimes'"),
     ({"stride": 0}, "stride must be an integer >= 1"),
-    ({"crop_size": 2}, "crop size must be an integer >= 8"),
+    ({"crop_size": 2}, "crop size must be an integer from 8 to 512 pixels, got 2"),
+    ({"crop_size": 100000}, "crop size must be an integer from 8 to 512 pixels, got 100000"),
     ({"workers": 0}, "workers must be an integer >= 1"),
     ({"pose_backend": "nope"}, "unknown pose backend 'nope'; available: oracle, blazepose"),
     ({"min_height": 4}, "unknown view threshold 'min_height'"),
@@ -201,6 +213,7 @@ def test_stride_keeps_every_nth_grid_step(built, dataroot: Path, tmp_path: Path)
 def test_bad_options_are_refused(dataroot: Path, tmp_path: Path, options, message) -> None:
     with pytest.raises(DatasetError, match=message):
         build(dataroot, VERSION, tmp_path / "ds", progress=False, **options)
+    assert list(tmp_path.iterdir()) == []  # refused before any work: no work folder, no lock
 
 
 def test_thresholds_change_the_views(built, dataroot: Path, tmp_path: Path) -> None:
@@ -494,6 +507,7 @@ def test_workers_use_processes_and_change_nothing(built, dataroot: Path, tmp_pat
             super().__init__(max_workers, **kwargs)
 
     monkeypatch.setattr(build_module, "ProcessPoolExecutor", Recording)
+    monkeypatch.setattr(build_module, "_cores", lambda: 8)
     dataset = build(dataroot, VERSION, tmp_path / built.path.name, workers=2, progress=False)
     assert started == [2]
     assert dataset.fingerprint == built.fingerprint
