@@ -29,6 +29,7 @@ from benchmark.data.format import (
     Dataset,
     DatasetWriter,
     SplitArrays,
+    check_replaceable,
     open_dataset,
     sha256_file,
 )
@@ -104,7 +105,7 @@ def build(
     options = options or WindowOptions()
     root = Path(path)
     files = scene_files(root, scene)
-    _check_replaceable(Path(out))
+    check_replaceable(Path(out))
     collected = _Collected()
     total = sum(len(found) for found in files.values())
     with tqdm(total=total, desc=f"eth-ucy {scene}", unit="file", disable=not progress) as bar:
@@ -124,16 +125,6 @@ def _source(root: Path, scene: str, files: dict[str, list[Path]]) -> dict[str, A
     hashes = {f.relative_to(root).as_posix(): sha256_file(f)
               for split in SPLITS for f in files[split]}
     return {"kind": SOURCE_KIND, "scene": scene, "files": hashes}
-
-
-def _check_replaceable(out: Path) -> None:
-    """Refuse to replace a folder that is not a dataset: the writer swaps ``out`` whole, and
-    an --out pointing at the source data or any other folder must not delete it."""
-    if out.exists() and not (out / "manifest.json").is_file() and any(out.iterdir()):
-        raise DatasetError(
-            f"{out}: exists and is not a pedbench dataset; give --out a new or empty folder "
-            "(it is replaced as a whole)"
-        )
 
 
 def _builder_options(options: WindowOptions) -> dict[str, Any]:

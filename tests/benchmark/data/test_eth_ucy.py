@@ -196,8 +196,12 @@ def test_missing_scene_folder_says_what_path_must_hold(tmp_path):
 
 def test_out_folder_that_is_not_a_dataset_is_never_replaced(tmp_path):
     root = make_layout(tmp_path / "data")
-    with pytest.raises(DatasetError, match=r"data/eth: exists and is not a pedbench dataset"):
+    with pytest.raises(DatasetError, match=r"data/eth exists and is a folder that is not a "
+                                           r"pedbench dataset"):
         build_all(root, root, progress=False)  # --out pointing at the source folder
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(DatasetError, match=r"file exists and is a file; choose another --out"):
+        build(root, "eth", tmp_path / "file", progress=False)
     assert (root / "eth" / "test" / "rec_test.txt").is_file()
     (tmp_path / "empty").mkdir()
     assert len(build(root, "eth", tmp_path / "empty", progress=False).split("test")) == 12
