@@ -79,7 +79,9 @@ class AppNetOptions(AppearanceOptions):
     """``image_crop``: centre fraction of each crop the CNN sees; ``image_size``: side it is
     resized to (pixels); ``image_features``: per-frame encoding after the projection;
     ``windows_per_group``: consecutive instances kept together in a training batch;
-    ``warmup_epochs``: epochs of the trajectory warm-up (0: none); ``pretrained``: a local
+    ``warmup_epochs``: epochs of the trajectory warm-up (0: none); ``warm_lr_scale``: the
+    warmed-up DiPA part's learning rate end to end, as a fraction of the rest's (it is
+    fine-tuned, the image branch learns from scratch); ``pretrained``: a local
     torchvision ``mobilenet_v3_small`` state-dict file (None: train from scratch)."""
 
     image_crop: float = 0.6
@@ -87,6 +89,7 @@ class AppNetOptions(AppearanceOptions):
     image_features: int = 32
     windows_per_group: int = 16
     warmup_epochs: int = 40
+    warm_lr_scale: float = 0.1
     pretrained: str | None = None
 
 
@@ -209,9 +212,10 @@ class AppNet(AppearancePredictor):
                  **options: Any) -> None:
         super().__init__(device=device, threads=threads or os.cpu_count() or 1,
                          **{**APP_NET_DEFAULTS, **options})
-        if not 0.0 < self.options.image_crop <= 1.0:
-            raise ConfigError(f"predictor {self.name!r}: option image_crop="
-                              f"{self.options.image_crop!r} must be in (0, 1]")
+        for name in ("image_crop", "warm_lr_scale"):
+            if not 0.0 < getattr(self.options, name) <= 1.0:
+                raise ConfigError(f"predictor {self.name!r}: option {name}="
+                                  f"{getattr(self.options, name)!r} must be in (0, 1]")
 
     def build_network(self, grid: TimeGrid) -> AppearanceNetwork:
         o = self.options
@@ -254,6 +258,7 @@ class AppNet(AppearancePredictor):
             network = self.build_network(grid).to(self.device)
             if self.options.warmup_epochs:
                 self._warm_up(network, train_batches, val_batches, seed, key, folder, progress)
+                network.dipa_lr_scale = self.options.warm_lr_scale
             objective = self.objective()
             if self.options.warmup_epochs:
                 # The warm-up already ramped the likelihood term up; keep it at full weight.

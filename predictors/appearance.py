@@ -151,6 +151,17 @@ class AppearanceNetwork(nn.Module):
                                             options.appearance_layers,
                                             options.appearance_features)
         self.dipa = DiPANetwork(dipa, grid, extra_features=options.appearance_features)
+        #: Learning-rate scale of the DiPA part while training (see :meth:`optimizer_groups`).
+        self.dipa_lr_scale = 1.0
+
+    def optimizer_groups(self) -> list[dict]:
+        """Parameter groups for the optimiser: the DiPA part at ``dipa_lr_scale`` of the
+        learning rate, the appearance branch (and any frame encoder) at the full rate."""
+        dipa = list(self.dipa.parameters())
+        own = {id(p) for p in dipa}
+        rest = [p for p in self.parameters() if id(p) not in own]
+        return [{"params": dipa, "lr_scale": self.dipa_lr_scale},
+                {"params": rest, "lr_scale": 1.0}]
 
     def forward(self, motion: Tensor, *appearance: Tensor) -> MixtureOutput:
         """Mixture in the agent frame from (B, H, 4) motion features and the appearance

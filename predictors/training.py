@@ -244,7 +244,11 @@ class _Run:
         self.key = json.dumps({"run": dict(key), "seed": seed, "options": asdict(options)},
                               sort_keys=True)
         self.workdir = workdir
-        self.optimizer = torch.optim.Adam(model.parameters(), lr=options.learning_rate,
+        # A model may give parts of itself their own learning-rate scale (e.g. a pre-trained
+        # part fine-tuned more gently): ``optimizer_groups()`` -> [{"params", "lr_scale"}].
+        groups = getattr(model, "optimizer_groups", None)
+        params = groups() if callable(groups) else model.parameters()
+        self.optimizer = torch.optim.Adam(params, lr=options.learning_rate,
                                           weight_decay=options.weight_decay)
         self.epoch, self.stale, self.best_epoch = 0, 0, -1
         self.best_value = math.inf
@@ -258,7 +262,7 @@ class _Run:
         epoch = self.epoch
         lr = self.options.learning_rate_at(epoch)
         for group in self.optimizer.param_groups:
-            group["lr"] = lr
+            group["lr"] = lr * group.get("lr_scale", 1.0)
         train_loss = self._train_epoch(train_batches(epoch_seed(self.seed, epoch)), epoch)
         self.model.eval()
         with torch.no_grad():
