@@ -145,6 +145,8 @@ _cut_scene = scene.cut_scene
 
 
 def cut_scene(*args, **kwargs):
+    # Tell the test this process is cutting a scene now (no guessing with sleeps).
+    open(os.path.join(os.environ["SLOW_MARKS"], f"cutting-{os.getpid()}"), "w").close()
     time.sleep(float(os.environ["SLOW_SCENE_S"]))
     return _cut_scene(*args, **kwargs)
 
@@ -190,7 +192,9 @@ def _slow_build(dataroot: Path, out: Path, tmp_path: Path) -> tuple[subprocess.P
     cutting a scene."""
     script = tmp_path / "slow_build.py"
     script.write_text(SLOW_BUILD)
-    env = {**os.environ, "SLOW_SCENE_S": "4", "PYTHONPATH": str(REPO)}
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    env = {**os.environ, "SLOW_SCENE_S": "4", "PYTHONPATH": str(REPO), "SLOW_MARKS": str(marks)}
     proc = subprocess.Popen(
         [sys.executable, str(script), "--no-progress", "build", "nuscenes", "--dataroot",
          str(dataroot), "--version", VERSION, "--out", str(out), "--workers", "2"],
@@ -202,7 +206,10 @@ def _slow_build(dataroot: Path, out: Path, tmp_path: Path) -> tuple[subprocess.P
         time.sleep(0.2)
         workers = _children(proc.pid)
     assert len(workers) == 2, proc.communicate(timeout=30)
-    time.sleep(3.0)  # both have imported and taken a scene each (4 s of sleeping)
+    while len(list(marks.iterdir())) < 2 and time.monotonic() < deadline \
+            and proc.poll() is None:
+        time.sleep(0.1)  # until both workers are inside a scene (4 s of sleeping each)
+    assert len(list(marks.iterdir())) == 2, proc.communicate(timeout=30)
     return proc, workers
 
 
