@@ -187,6 +187,12 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
+def _interruptible() -> None:
+    """Give the build the Ctrl-C handling of a terminal: a test runner started in the
+    background (as CI may be) inherits an ignored SIGINT, which Python then keeps ignoring."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _slow_build(dataroot: Path, out: Path, tmp_path: Path) -> tuple[subprocess.Popen, list]:
     """Start a two-worker build in its own process group; return it once both workers are
     cutting a scene."""
@@ -199,7 +205,7 @@ def _slow_build(dataroot: Path, out: Path, tmp_path: Path) -> tuple[subprocess.P
         [sys.executable, str(script), "--no-progress", "build", "nuscenes", "--dataroot",
          str(dataroot), "--version", VERSION, "--out", str(out), "--workers", "2"],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        start_new_session=True)
+        start_new_session=True, preexec_fn=_interruptible)
     deadline = time.monotonic() + 60
     workers: list[int] = []
     while len(workers) < 2 and time.monotonic() < deadline and proc.poll() is None:
