@@ -497,6 +497,24 @@ class DatasetWriter:
             shutil.rmtree(old, ignore_errors=True)
 
 
+def claim_work_folder(work: Path, key: Mapping[str, Any], key_file: str = "key.json") -> Path:
+    """``work``, the resumable work folder of a job identified by ``key`` (JSON-ready): kept
+    when it holds the same job's files, emptied when another job's, created when missing."""
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
+    marker = work / key_file
+    if work.exists():
+        try:
+            same = json.loads(marker.read_text("utf-8")).get("digest") == digest
+        except (OSError, json.JSONDecodeError, AttributeError):
+            same = False
+        if not same:
+            shutil.rmtree(work)
+    if not work.exists():
+        work.mkdir(parents=True)
+        write_json_atomic(marker, {"digest": digest, "key": dict(key)})
+    return work
+
+
 def amend_dataset(dataset: Dataset, arrays: Mapping[str, np.ndarray],
                   changes: Mapping[str, Any]) -> Dataset:
     """A copy of ``dataset`` with some arrays added or replaced and manifest fields changed,

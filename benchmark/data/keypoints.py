@@ -10,16 +10,13 @@ fingerprint; then the work folder is removed.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import shutil
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from benchmark.data.format import KEYPOINTS, Dataset, amend_dataset, write_json_atomic
+from benchmark.data.format import KEYPOINTS, Dataset, amend_dataset, claim_work_folder
 from benchmark.pose import NUM_KEYPOINTS, PoseError, check_backend
 
 CHUNK_ROWS = 4096
@@ -82,8 +79,8 @@ def _estimated(dataset: Dataset, backend: str, progress: bool,
     estimator = BlazePose()
     crops = dataset.crops
     work = _work_folder(dataset)
-    _claim(work, {"fingerprint": dataset.fingerprint, "backend": backend,
-                  "version": estimator.version, "chunk_rows": chunk_rows})
+    claim_work_folder(work, {"fingerprint": dataset.fingerprint, "backend": backend,
+                             "version": estimator.version, "chunk_rows": chunk_rows})
     out = np.zeros((len(crops), NUM_KEYPOINTS, 3), dtype=np.float32)
     starts = range(0, len(crops), chunk_rows)
     for start in tqdm(starts, desc=f"keypoints {backend}", unit="chunk", disable=not progress):
@@ -108,19 +105,3 @@ def _checked(keypoints: np.ndarray, rows: int) -> np.ndarray:
 
 def _work_folder(dataset: Dataset) -> Path:
     return dataset.path.with_name(f".{dataset.path.name}.keypoints.work")
-
-
-def _claim(work: Path, key: dict[str, Any]) -> None:
-    """Use ``work`` for this run; empty it when it holds another run's chunks."""
-    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
-    key_file = work / "key.json"
-    if work.exists():
-        try:
-            same = json.loads(key_file.read_text("utf-8")).get("digest") == digest
-        except (OSError, json.JSONDecodeError, AttributeError):
-            same = False
-        if not same:
-            shutil.rmtree(work)
-    if not work.exists():
-        work.mkdir(parents=True)
-        write_json_atomic(key_file, {"digest": digest, "key": key})

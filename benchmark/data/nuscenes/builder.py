@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import ctypes
 import fcntl
-import hashlib
 import json
 import os
 import shutil
@@ -51,7 +50,12 @@ from typing import Any
 
 import numpy as np
 
-from benchmark.data.format import CROPS, Dataset, check_replaceable, write_json_atomic
+from benchmark.data.format import (
+    CROPS,
+    Dataset,
+    check_replaceable,
+    claim_work_folder,
+)
 from benchmark.data.nuscenes.assemble import FinishedScene, assemble
 from benchmark.data.nuscenes.cropfile import CropFile
 from benchmark.data.nuscenes.crops import DEFAULT_CROP_SIZE
@@ -279,20 +283,7 @@ def _builder_options(s: SceneSettings, seed: int) -> dict[str, Any]:
 
 def _work_folder(out: Path, key: dict[str, Any]) -> Path:
     """The work folder of this build; emptied when it belongs to another build."""
-    work = out.with_name(f".{out.name}.work")
-    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
-    key_file = work / "build-key.json"
-    if work.exists():
-        try:
-            same = json.loads(key_file.read_text("utf-8")).get("digest") == digest
-        except (OSError, json.JSONDecodeError, AttributeError):
-            same = False
-        if not same:
-            shutil.rmtree(work)
-    if not work.exists():
-        work.mkdir(parents=True)
-        write_json_atomic(key_file, {"digest": digest, "key": key})
-    return work
+    return claim_work_folder(out.with_name(f".{out.name}.work"), key, "build-key.json")
 
 
 def _planned(finished: list[FinishedScene], inputs: Iterator[SceneInput],
