@@ -11,11 +11,25 @@ The means start from a constant-velocity anchor (the last observed velocity) and
 cumulative sum of the decoder's per-step displacements, so the network learns corrections
 to constant velocity rather than the whole path.
 
+Mode 0 is the *mean mode*: it regresses the conditional mean of the future and, where the
+future is uncertain, carries the top weight, so the most probable mode is the forecast with
+the smallest expected squared error (what predRMS and expRMS score); the other four modes
+specialise through winner-takes-all on the futures it does not cover (what minADE/minFDE
+score). The loss, per batch (terms and the reasoning in :mod:`predictors.losses`)::
+
+    1 · WTA ADE (free modes) + 0.5 · CE(closest mode) + w_nll(e) · NLL
+      + 1 · RMS error of the mean mode + 5 · RMS error expected under the weights
+
+where the last term trains the weights only and w_nll ramps from 0.1 to 1.0 over the first
+10 epochs. Adam at 2e-3 with a cosine decay to 5 % over 60 epochs, early
+stopping after 20 epochs without a better validation loss.
+
 The original DiPA's layer sizes and loss weights are not published in the reference; the
 defaults in :class:`DiPAConfig` are this benchmark's own, chosen to train on the default
-dataset in about a minute on one CPU thread and to infer at well over 20,000 instances/s
-(``perf/results/dipa.md``). The loss and its schedule
-are in :mod:`predictors.losses`; the optimisation loop is :mod:`predictors.training`.
+dataset and on each ETH/UCY fold within a few minutes on one CPU thread and to infer at
+well over 20,000 instances/s (``perf/results/dipa.md``; the mode weights' accuracy in
+``perf/results/dipa_modes.md``). The loss and its schedule are in :mod:`predictors.losses`;
+the optimisation loop is :mod:`predictors.training`.
 """
 
 from __future__ import annotations
@@ -75,7 +89,10 @@ class DiPAConfig:
     layers of ``hidden`` units; ``modes`` mixture components; σ_floor = ``sigma_floor_m``.
     Frame: heading blend between ``heading_speed_low_mps`` and ``heading_speed_high_mps``.
     Loss: see :class:`predictors.losses.LossSchedule` (the ``*_weight`` and ``nll_*``
-    fields). Optimisation: see :class:`predictors.training.TrainOptions`.
+    fields; ``mean_weight`` for the mean mode's RMS error, ``expected_weight`` for the RMS
+    error expected under the mode weights; both 0 give the loss without a mean mode, in
+    which winner-takes-all regresses every mode).
+    Optimisation: see :class:`predictors.training.TrainOptions`.
     """
 
     modes: int = 5
@@ -91,10 +108,12 @@ class DiPAConfig:
     nll_weight_start: float = 0.1
     nll_weight_end: float = 1.0
     nll_ramp_epochs: int = 10
-    epochs: int = 40
+    mean_weight: float = 1.0
+    expected_weight: float = 5.0
+    epochs: int = 60
     batch_size: int = 256
     learning_rate: float = 2e-3
-    patience: int = 6
+    patience: int = 20
     min_delta: float = 1e-4
     grad_clip_norm: float = 5.0
     weight_decay: float = 0.0
@@ -131,7 +150,8 @@ class DiPAConfig:
     def schedule(self) -> LossSchedule:
         return LossSchedule(wta=self.wta_weight, mode=self.mode_weight,
                             nll_start=self.nll_weight_start, nll_end=self.nll_weight_end,
-                            nll_ramp_epochs=self.nll_ramp_epochs)
+                            nll_ramp_epochs=self.nll_ramp_epochs, mean=self.mean_weight,
+                            expected=self.expected_weight)
 
     def train_options(self) -> TrainOptions:
         shared = {f.name for f in fields(TrainOptions)} - {"monitor"}
@@ -225,7 +245,8 @@ class AgentFrames:
 
 
 class MixtureObjective:
-    """WTA + mode cross-entropy + mixture NLL, weighted by a :class:`LossSchedule`.
+    """WTA + mode cross-entropy + mixture NLL + mean-mode and expected-weight RMS errors
+    (:func:`predictors.losses.mixture_loss_terms`), weighted by a :class:`LossSchedule`.
 
     Batches are tuples ``(*network inputs, target)``, target (B, T, 2) in the agent frame.
     Validation reports ``loss`` (the terms at the schedule's final weights, so epochs
@@ -237,8 +258,12 @@ class MixtureObjective:
         self.schedule = schedule
 
     def loss(self, model: nn.Module, batch: tuple[Tensor, ...], epoch: int) -> Tensor:
-        terms = mixture_loss_terms(model(*batch[:-1]), batch[-1])
+        terms = self._terms(model(*batch[:-1]), batch[-1])
         return self.schedule.combine(terms, self.schedule.weights(epoch))
+
+    def _terms(self, output: MixtureOutput, target: Tensor) -> dict[str, Tensor]:
+        # Without weight on the mean term, mode 0 is an ordinary WTA mode.
+        return mixture_loss_terms(output, target, mean_mode=self.schedule.mean > 0)
 
     def validate(self, model: nn.Module, batches: Iterable[tuple[Tensor, ...]]
                  ) -> dict[str, float]:
@@ -248,7 +273,7 @@ class MixtureObjective:
         for batch in batches:
             output, target = model(*batch[:-1]), batch[-1]
             n = len(target)
-            terms = mixture_loss_terms(output, target)
+            terms = self._terms(output, target)
             ade = mode_ade(output.means, target)
             fde = (output.means[:, :, -1] - target[:, None, -1]).norm(dim=-1)
             values = {"loss": self.schedule.combine(terms, final).item(),

@@ -1,5 +1,6 @@
 """DiPA's network modules and losses: shapes, the covariance floor, closed-form densities,
-winner-takes-all, and the loss schedule."""
+winner-takes-all, the mean mode, the expected-error term on the weights, and the loss
+schedule."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from predictors.dipa import DiPAConfig, MixtureObjective
 from predictors.layers import (
     MixtureDecoder,
     MixtureOutput,
@@ -16,6 +18,7 @@ from predictors.layers import (
     covariances_from_tril,
 )
 from predictors.losses import (
+    MEAN_MODE,
     LossSchedule,
     gaussian_log_density,
     mixture_loss_terms,
@@ -120,11 +123,79 @@ def test_winner_takes_all_regresses_only_the_closest_mode() -> None:
                                torch.tensor([math.sqrt(2), 0.1 * math.sqrt(2)]))
 
 
+def _two_modes(mean_mode_m: float, free_mode_m: float, logits: tuple[float, float] = (0.0, 0.0)
+               ) -> tuple[MixtureOutput, torch.Tensor, torch.Tensor]:
+    """Two constant modes at (x, 0) for every step of a target at the origin."""
+    means = torch.zeros(1, 2, 4, 2)
+    means[0, MEAN_MODE, :, 0], means[0, 1, :, 0] = mean_mode_m, free_mode_m
+    means.requires_grad_(True)
+    logit = torch.tensor([logits], requires_grad=True)
+    return MixtureOutput(means, torch.ones(1, 2, 4, 3), logit, FLOOR), means, logit
+
+
+def test_winner_takes_all_never_moves_the_mean_mode() -> None:
+    output, means, _ = _two_modes(0.1, 1.0)
+    terms = mixture_loss_terms(output, torch.zeros(1, 4, 2))
+    assert terms["wta"].item() == pytest.approx(0.1)  # the mean mode is the winner ...
+    assert terms["mode"].item() == pytest.approx(math.log(2))  # ... and the label
+    terms["wta"].backward()
+    assert means.grad.abs().max() == 0  # ... but WTA moves no mode
+
+
+def test_without_a_mean_mode_winner_takes_all_regresses_mode_zero_too() -> None:
+    output, means, _ = _two_modes(0.1, 1.0)
+    terms = mixture_loss_terms(output, torch.zeros(1, 4, 2), mean_mode=False)
+    assert terms["wta"].item() == pytest.approx(0.1)
+    terms["wta"].backward()
+    assert means.grad[0, MEAN_MODE, :, 0].min() > 0 and means.grad[0, 1].abs().max() == 0
+
+
+@pytest.mark.parametrize(("mean", "gradient"), [(2.0, 0.5), (0.0, 0.25)])
+def test_the_objective_keeps_wta_off_mode_zero_only_when_the_mean_term_counts(
+    mean: float, gradient: float
+) -> None:
+    # Mode 0 wins, 0.1 m off at each of 4 steps: WTA's ADE and the mean term's RMS each pull
+    # it with 0.25 per step and unit weight; with the mean term weighted 2, WTA must not add.
+    output, means, _ = _two_modes(0.1, 1.0)
+    schedule = LossSchedule(mean=mean, expected=0.0, mode=0.0, nll_start=0.0, nll_end=0.0)
+    MixtureObjective(schedule).loss(lambda _: output, (None, torch.zeros(1, 4, 2)), 0).backward()
+    torch.testing.assert_close(means.grad[0, MEAN_MODE, :, 0], torch.full((4,), gradient))
+
+
+def test_the_mean_term_is_the_rms_error_of_the_mean_mode() -> None:
+    output, means, _ = _two_modes(0.3, 0.0)
+    target = torch.zeros(2, 4, 2)
+    target[1, :, 1] = 0.4  # a second instance, 0.5 m from the mean mode
+    output = MixtureOutput(means.expand(2, -1, -1, -1), output.scale_tril.expand(2, -1, -1, -1),
+                           output.logits.expand(2, -1), FLOOR)
+    terms = mixture_loss_terms(output, target)
+    assert terms["mean"].item() == pytest.approx(math.sqrt((0.3**2 + 0.5**2) / 2), rel=1e-6)
+    terms["mean"].backward()
+    assert means.grad[0, 1].abs().max() == 0 and means.grad[0, MEAN_MODE, :, 0].min() > 0
+
+
+def test_the_expected_term_moves_weight_to_the_low_error_mode_and_not_the_means() -> None:
+    output, means, logits = _two_modes(0.5, 2.0, logits=(0.0, math.log(3.0)))
+    terms = mixture_loss_terms(output, torch.zeros(1, 4, 2))
+    # weights 1/4 and 3/4 on squared errors 0.25 and 4 m²
+    assert terms["expected"].item() == pytest.approx(math.sqrt(0.25 / 4 + 3 * 4 / 4), rel=1e-6)
+    terms["expected"].backward()
+    assert means.grad is None or means.grad.abs().max() == 0
+    assert logits.grad[0, MEAN_MODE] < 0 < logits.grad[0, 1]  # descent raises the mean mode
+
+
 def test_schedule_ramps_the_nll_weight_then_holds_it() -> None:
-    schedule = LossSchedule(wta=1.0, mode=0.5, nll_start=0.1, nll_end=1.0, nll_ramp_epochs=10)
-    assert schedule.weights(0) == {"wta": 1.0, "mode": 0.5, "nll": pytest.approx(0.1)}
+    schedule = LossSchedule(wta=1.0, mode=0.5, nll_start=0.1, nll_end=1.0, nll_ramp_epochs=10,
+                            mean=2.0, expected=5.0)
+    assert schedule.weights(0) == {"wta": 1.0, "mode": 0.5, "nll": pytest.approx(0.1),
+                                   "mean": 2.0, "expected": 5.0}
     assert schedule.weights(5)["nll"] == pytest.approx(0.55)
     assert schedule.weights(10)["nll"] == schedule.weights(99)["nll"] == pytest.approx(1.0)
-    assert schedule.final_weights()["nll"] == pytest.approx(1.0)
-    terms = {"wta": torch.tensor(2.0), "mode": torch.tensor(1.0), "nll": torch.tensor(-3.0)}
-    assert LossSchedule.combine(terms, schedule.weights(0)).item() == pytest.approx(2.2)
+    assert schedule.final_weights() == schedule.weights(99)
+    terms = {"wta": torch.tensor(2.0), "mode": torch.tensor(1.0), "nll": torch.tensor(-3.0),
+             "mean": torch.tensor(0.5), "expected": torch.tensor(0.2)}
+    assert LossSchedule.combine(terms, schedule.weights(0)).item() == pytest.approx(4.2)
+
+
+def test_dipa_config_defaults_are_the_schedule_defaults() -> None:
+    assert DiPAConfig().schedule() == LossSchedule()
