@@ -22,7 +22,6 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,13 +30,7 @@ from torch import Tensor, nn
 
 from benchmark.protocol import Forecast, History, NDArrayF64, TrainingSplit
 from predictors import frames
-from predictors.checkpoints import (
-    CheckpointError,
-    TimeGrid,
-    config_differences,
-    load_checkpoint,
-    save_checkpoint,
-)
+from predictors.checkpoints import CheckpointedModel, TimeGrid
 from predictors.dipa import (
     AgentFrames,
     ConfigError,
@@ -176,7 +169,7 @@ class AppearanceNetwork(nn.Module):
         return self.dipa(motion, self.appearance(per_frame))
 
 
-class AppearancePredictor:
+class AppearancePredictor(CheckpointedModel):
     """Fit, predict and checkpoints of an appearance predictor; subclasses say which inputs
     they read and how per-frame features are made (:meth:`frame_inputs`)."""
 
@@ -185,6 +178,7 @@ class AppearancePredictor:
     appearance_input = ""
     #: Dataclass of the predictor's own options.
     options_type: type = AppearanceOptions
+    checkpoint_format = CHECKPOINT_FORMAT
 
     def __init__(self, *, device: str | None = None, threads: int = 1, **options: Any) -> None:
         self.settings, self.options = split_options(options, self.options_type, self.name)
@@ -221,12 +215,6 @@ class AppearancePredictor:
     def _check_splits(self, train: TrainingSplit, val: TrainingSplit) -> TimeGrid:
         return DiPA._check_splits(self, train, val)  # same rules as DiPA
 
-    def _require_trained(self) -> tuple[AppearanceNetwork, TimeGrid]:
-        if self.network is None or self.grid is None:
-            raise CheckpointError(f"predictor {self.name!r} has no weights yet; call fit() or "
-                                  "load() first (pedbench train does this)")
-        return self.network, self.grid
-
     def objective(self) -> MixtureObjective:
         return MixtureObjective(self.settings.schedule())
 
@@ -240,34 +228,6 @@ class AppearancePredictor:
         with torch_threads(self.threads), torch.inference_mode():
             output = network(self._tensor(agent.motion), *self.frame_inputs(history, agent))
         return agent.forecast(output)
-
-    def save(self, directory: Path) -> None:
-        """Write ``model.pt`` (state_dict) and ``config.json`` into ``directory``."""
-        network, grid = self._require_trained()
-        save_checkpoint(Path(directory), network, {
-            "predictor": self.name, "format": CHECKPOINT_FORMAT, "config": self.config,
-            "grid": grid.to_json(), "training": self.training,
-        })
-
-    def load(self, directory: Path) -> None:
-        """Read a checkpoint written by :meth:`save` with the same :attr:`config`."""
-        state, payload = load_checkpoint(Path(directory))
-        if payload.get("predictor") != self.name or payload.get("format") != CHECKPOINT_FORMAT:
-            raise CheckpointError(f"{directory} holds no {self.name!r} checkpoint of format "
-                                  f"{CHECKPOINT_FORMAT}; train the predictor again")
-        differences = config_differences(payload.get("config", {}), self.config)
-        if differences:
-            raise CheckpointError(f"{directory} was trained with another config "
-                                  f"({'; '.join(differences)}); train again with this config")
-        grid = TimeGrid.from_json(payload["grid"])
-        network = self.build_network(grid)
-        try:
-            network.load_state_dict(state)
-        except RuntimeError as exc:
-            raise CheckpointError(f"{directory}: weights do not fit the network ({exc}); "
-                                  "train again") from None
-        self.network, self.grid = network.to(self.device).eval(), grid
-        self.training = dict(payload.get("training", {}))
 
     def record_training(self, seed: int, summary: Any) -> None:
         self.training = {"seed": seed, "epochs_run": summary.epochs_run,

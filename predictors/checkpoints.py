@@ -137,3 +137,58 @@ def config_differences(saved: Mapping[str, Any], wanted: Mapping[str, Any]) -> l
     return [f"{key}: {saved.get(key, '(absent)')!r} -> {wanted.get(key, '(absent)')!r}"
             for key in sorted(set(saved) | set(wanted))
             if key not in saved or key not in wanted or saved[key] != wanted[key]]
+
+
+class CheckpointedModel:
+    """``save``/``load`` of a learned predictor whose weights are one ``nn.Module``.
+
+    The class provides ``name``, ``checkpoint_format``, ``config`` (its effective options),
+    ``device``, ``network``, ``grid``, ``training`` and ``build_network(grid)``; a checkpoint
+    is read back only by the same predictor, format and config.
+    """
+
+    name: str
+    checkpoint_format: int = 1
+    config: dict[str, Any]
+    device: Any
+    network: nn.Module | None
+    grid: TimeGrid | None
+    training: dict[str, Any]
+
+    def build_network(self, grid: TimeGrid) -> nn.Module:
+        raise NotImplementedError
+
+    def _require_trained(self) -> tuple[nn.Module, TimeGrid]:
+        if self.network is None or self.grid is None:
+            raise CheckpointError(f"predictor {self.name!r} has no weights yet; call fit() or "
+                                  "load() first (pedbench train does this)")
+        return self.network, self.grid
+
+    def save(self, directory: Path) -> None:
+        """Write ``model.pt`` (state_dict) and ``config.json`` into ``directory``."""
+        network, grid = self._require_trained()
+        save_checkpoint(Path(directory), network, {
+            "predictor": self.name, "format": self.checkpoint_format, "config": self.config,
+            "grid": grid.to_json(), "training": self.training,
+        })
+
+    def load(self, directory: Path) -> None:
+        """Read a checkpoint written by :meth:`save` with the same :attr:`config`."""
+        state, payload = load_checkpoint(Path(directory))
+        fmt = self.checkpoint_format
+        if payload.get("predictor") != self.name or payload.get("format") != fmt:
+            raise CheckpointError(f"{directory} holds no {self.name!r} checkpoint of format "
+                                  f"{fmt}; train the predictor again")
+        differences = config_differences(payload.get("config", {}), self.config)
+        if differences:
+            raise CheckpointError(f"{directory} was trained with another config "
+                                  f"({'; '.join(differences)}); train again with this config")
+        grid = TimeGrid.from_json(payload["grid"])
+        network = self.build_network(grid)
+        try:
+            network.load_state_dict(state)
+        except RuntimeError as exc:
+            raise CheckpointError(f"{directory}: weights do not fit the network ({exc}); "
+                                  "train again") from None
+        self.network, self.grid = network.to(self.device).eval(), grid
+        self.training = dict(payload.get("training", {}))

@@ -47,13 +47,7 @@ from torch import Tensor, nn
 from benchmark.errors import PedbenchError
 from benchmark.protocol import Forecast, History, NDArrayF64, TrainingSplit
 from predictors import frames
-from predictors.checkpoints import (
-    CheckpointError,
-    TimeGrid,
-    config_differences,
-    load_checkpoint,
-    save_checkpoint,
-)
+from predictors.checkpoints import CheckpointedModel, TimeGrid
 from predictors.layers import (
     MixtureDecoder,
     MixtureOutput,
@@ -286,7 +280,7 @@ class MixtureObjective:
         return {name: total / count for name, total in sums.items()}
 
 
-class DiPA:
+class DiPA(CheckpointedModel):
     """The ``dipa`` predictor (entry point ``predictors.dipa:DiPA``).
 
     Args:
@@ -305,6 +299,7 @@ class DiPA:
 
     inputs = frozenset({"positions"})
     name = NAME
+    checkpoint_format = CHECKPOINT_FORMAT
 
     def __init__(self, *, device: str | None = None, threads: int = 1, **options: Any) -> None:
         self.settings = DiPAConfig.from_options(options, self.name)
@@ -367,6 +362,9 @@ class DiPA:
         return (torch.as_tensor(agent.motion, dtype=torch.float32, device=self.device),
                 torch.as_tensor(target, dtype=torch.float32, device=self.device))
 
+    def build_network(self, grid: TimeGrid) -> DiPANetwork:
+        return DiPANetwork(self.settings, grid)
+
     # --- inference ------------------------------------------------------------------------
     def predict(self, history: History) -> Forecast:
         """K-mode Gaussian-mixture forecast of every instance in ``history``."""
@@ -384,40 +382,6 @@ class DiPA:
                                sigma_floor=self.settings.sigma_floor_m)
         return agent.forecast(output)
 
-    def _require_trained(self) -> tuple[DiPANetwork, TimeGrid]:
-        if self.network is None or self.grid is None:
-            raise CheckpointError(f"predictor {self.name!r} has no weights yet; call fit() or "
-                                  "load() first (pedbench train does this)")
-        return self.network, self.grid
-
-    # --- checkpoints ----------------------------------------------------------------------
-    def save(self, directory: Path) -> None:
-        """Write ``model.pt`` (state_dict) and ``config.json`` into ``directory``."""
-        network, grid = self._require_trained()
-        save_checkpoint(Path(directory), network, {
-            "predictor": self.name, "format": CHECKPOINT_FORMAT, "config": self.config,
-            "grid": grid.to_json(), "training": self.training,
-        })
-
-    def load(self, directory: Path) -> None:
-        """Read a checkpoint written by :meth:`save` with the same :attr:`config`."""
-        state, payload = load_checkpoint(Path(directory))
-        if payload.get("predictor") != self.name or payload.get("format") != CHECKPOINT_FORMAT:
-            raise CheckpointError(f"{directory} holds no {self.name!r} checkpoint of format "
-                                  f"{CHECKPOINT_FORMAT}; train the predictor again")
-        differences = config_differences(payload.get("config", {}), self.config)
-        if differences:
-            raise CheckpointError(f"{directory} was trained with another config "
-                                  f"({'; '.join(differences)}); train again with this config")
-        grid = TimeGrid.from_json(payload["grid"])
-        network = DiPANetwork(self.settings, grid)
-        try:
-            network.load_state_dict(state)
-        except RuntimeError as exc:
-            raise CheckpointError(f"{directory}: weights do not fit the network ({exc}); "
-                                  "train again") from None
-        self.network, self.grid = network.to(self.device).eval(), grid
-        self.training = dict(payload.get("training", {}))
 
 
 def _digest(*splits: TrainingSplit) -> str:
