@@ -9,6 +9,7 @@ at once.
 from __future__ import annotations
 
 import fcntl
+import json
 import os
 import shutil
 import sys
@@ -61,21 +62,41 @@ def _lock(path: Path):
 def default_dataset(*, progress: bool = True) -> Dataset:
     """The embedded synthetic dataset, generated and built on first use."""
     target = paths.datasets_dir() / paths.DEFAULT_DATASET
-    if (target / MANIFEST).is_file():
+    if (target / MANIFEST).is_file() and _current(target):
         return open_dataset(target)
     if os.environ.get(NO_DEFAULT_BUILD_ENV):
         raise DatasetError(
             f"the default dataset is not built at {target} and {NO_DEFAULT_BUILD_ENV} is set"
         )
     with _lock(paths.home() / ".default-dataset.lock"):
-        if (target / MANIFEST).is_file():  # another process built it while we waited
-            return open_dataset(target)
+        if (target / MANIFEST).is_file():
+            if _current(target):  # another process built it while we waited
+                return open_dataset(target)
+            print(f"pedbench: the cached default dataset {target} was made by another "
+                  "pedbench version (another synthetic world); replacing it with today's",
+                  file=sys.stderr)
+            shutil.rmtree(target)
         return _build_default(target, progress=progress)
+
+
+def _current(target: Path) -> bool:
+    """Whether the cached default dataset was generated from today's default world (the
+    same knobs and generator version)."""
+    from benchmark.data.synthetic import DEFAULT_CONFIG  # late: a heavy import
+
+    source = json.loads((target / MANIFEST).read_text()).get("source") or {}
+    return source.get("synthetic_config") == _as_json(DEFAULT_CONFIG.to_dict())
+
+
+def _as_json(value: object) -> object:
+    """``value`` as it reads back from JSON (tuples become lists)."""
+    return json.loads(json.dumps(value))
 
 
 def _build_default(target: Path, *, progress: bool) -> Dataset:
     from benchmark.data.nuscenes import build
-    from benchmark.data.synthetic import DEFAULT_CONFIG, generate, read_config
+    from benchmark.data.synthetic import DEFAULT_CONFIG, generate
+    from benchmark.data.synthetic.extras import CONFIG_FILE
 
     workers = max(1, min(os.cpu_count() or 1, 8))
     dataroot = paths.dataroots_dir() / paths.DEFAULT_DATASET
@@ -85,8 +106,10 @@ def _build_default(target: Path, *, progress: bool) -> Dataset:
         f"'{paths.DEFAULT_DATASET}' dataset into {target}; this takes a few minutes once",
         file=sys.stderr,
     )
-    if (dataroot / DEFAULT_CONFIG.version).is_dir() and \
-            read_config(dataroot, DEFAULT_CONFIG.version) != DEFAULT_CONFIG:
+    config_file = dataroot / DEFAULT_CONFIG.version / CONFIG_FILE
+    if (dataroot / DEFAULT_CONFIG.version).is_dir() and not (
+            config_file.is_file()
+            and json.loads(config_file.read_text()) == _as_json(DEFAULT_CONFIG.to_dict())):
         # made by another pedbench version: the default must be today's world
         shutil.rmtree(dataroot)
     if not (dataroot / DEFAULT_CONFIG.version).is_dir():

@@ -42,6 +42,8 @@ ARM_SWING_RAD = 0.35
 LIFT_HIP_RAD = 0.5
 LIFT_KNEE_RAD = 1.0
 SHIFT_FRACTION = 0.035
+#: Toe ahead of the ankle, in heights (a foot of ~0.15 H with the ankle above its back end).
+FOOT_FORWARD = 0.11
 #: Box size as fractions of height: width, length, height (nuScenes order w, l, h).
 BOX_FRACTIONS = (0.38, 0.46, 1.0)
 
@@ -133,9 +135,20 @@ def local_joints(s: BodyState) -> NDArrayF64:
     return joints
 
 
-def world_joints(s: BodyState) -> NDArrayF64:
-    """(..., 17, 3) joints in the world frame, metres."""
-    local = local_joints(s) * s.height[..., None, None]
+def world_body(s: BodyState) -> tuple[NDArrayF64, NDArrayF64]:
+    """(..., 17, 3) joints and (..., 2, 3) toes of the left and right foot, world frame,
+    metres. A toe is :data:`FOOT_FORWARD` heights ahead of its ankle, at the ankle's height;
+    toes are no COCO joints, but the renderer draws the feet with them, so the pixels show
+    which way a body faces."""
+    local = local_joints(s)
+    toes = local[..., [15, 16], :].copy()
+    toes[..., 0] += FOOT_FORWARD
+    return _to_world(s, local), _to_world(s, toes)
+
+
+def _to_world(s: BodyState, local: NDArrayF64) -> NDArrayF64:
+    """(..., J, 3) body-frame points in heights -> world frame, metres."""
+    local = local * s.height[..., None, None]
     c, sn = np.cos(s.heading)[..., None], np.sin(s.heading)[..., None]
     x = s.xy[..., 0:1] + c * local[..., 0] - sn * local[..., 1]
     y = s.xy[..., 1:2] + sn * local[..., 0] + c * local[..., 1]

@@ -30,6 +30,8 @@ _LEFT_ARM = ((5, 7, 0.05, "shirt"), (7, 9, 0.04, "forearm"))
 _RIGHT_ARM = tuple((a + 1, b + 1, t, c) for a, b, t, c in _LEFT_ARM)
 HEAD_RADIUS = 0.065  # of height
 SHOE = (30, 30, 35)
+SHOE_WIDTH = 0.05  # of height
+FACE_RADIUS = 0.8  # of the head's radius
 SHADOW = (40, 40, 40)
 
 
@@ -91,12 +93,15 @@ def draw_scenery(image: Image, view: View, scenery: Scenery, tint: NDArrayF64) -
 
 @dataclass(frozen=True)
 class Figure:
-    """One pedestrian to draw: ``joints`` (17, 3) camera frame, metres; ``pixels`` (17, 2)."""
+    """One pedestrian to draw: ``joints`` (17, 3) camera frame, metres; ``pixels`` (17, 2);
+    ``toes`` (2, 3) pixel x, y and camera depth (m) of the left and right toe (see
+    :func:`benchmark.data.synthetic.body.world_body`)."""
 
     joints: NDArrayF64
     pixels: NDArrayF64
     height: float
     look: Look
+    toes: NDArrayF64
 
 
 def _colour(look: Look, part: str) -> tuple[int, int, int]:
@@ -154,17 +159,34 @@ def _neck(image: Image, fig: Figure, f: float) -> None:
 
 
 def _head(image: Image, fig: Figure, f: float) -> None:
+    """The back of the head is all hair. Otherwise the face, a skin disc, sits under a hair
+    cap and is centred on the nose: seen frontally it fills the head, in profile it is
+    pushed towards the side the person faces, so the image shows where they look."""
     j = fig.joints
     if (j[[0, 1, 2, 3, 4], 2] < NEAR_M).any():
         return
     centre, radius = _head_centre(fig), _head_radius_px(fig, f)
-    # Seen from behind the head is all hair; from the front, hair covers its upper half.
+    _disc(image, centre, radius, fig.look.hair)
     if j[0, 2] > j[[3, 4], 2].mean():
-        _disc(image, centre, radius, fig.look.hair)
         return
-    _disc(image, centre, radius, fig.look.skin)
+    face = tuple(_fixed(fig.pixels[0]).tolist())
+    _disc(image, face, FACE_RADIUS * radius, fig.look.skin)
     axes = (max(1, int(round(radius * _SCALE))),) * 2
     cv2.ellipse(image, centre, axes, 0, 180, 360, fig.look.hair, -1, cv2.LINE_AA, _SUBPIXEL_BITS)
+
+
+def _feet(image: Image, fig: Figure, points: list, f: float) -> None:
+    """Each foot a shoe from the ankle to the toe: in profile it points the way the body
+    faces."""
+    toes = _fixed(fig.toes[:, :2]).tolist()
+    for ankle, toe in ((15, toes[0]), (16, toes[1])):
+        z = fig.joints[ankle, 2]
+        if z < NEAR_M:
+            continue
+        width = _px(SHOE_WIDTH * fig.height, f, z)
+        if fig.toes[ankle - 15, 2] >= NEAR_M:
+            cv2.line(image, points[ankle], tuple(toe), SHOE, width, cv2.LINE_AA, _SUBPIXEL_BITS)
+        _disc(image, points[ankle], 0.5 * SHOE_WIDTH * fig.height * f / z, SHOE)
 
 
 def _shadow(image: Image, fig: Figure, f: float, camera_height_m: float) -> None:
@@ -204,10 +226,19 @@ def draw_figure(image: Image, fig: Figure, f: float, camera_height_m: float) -> 
     _torso(image, fig, f)
     _head(image, fig, f)
     _limbs(image, fig, points, f, near_leg)
-    for ankle in (15, 16):
-        if fig.joints[ankle, 2] >= NEAR_M:
-            _disc(image, points[ankle], 0.035 * fig.height * f / fig.joints[ankle, 2], SHOE)
+    _feet(image, fig, points, f)
     _limbs(image, fig, points, f, near_arm)
+
+
+def toe_pixels(view: View, world_toes: NDArrayF64) -> NDArrayF64:
+    """(2, 3) world toe points -> (2, 3) pixel x, y and camera depth (pixels (0, 0) behind
+    the near plane)."""
+    camera = view.to_camera(world_toes)
+    z = camera[:, 2]
+    front = z >= NEAR_M
+    pixels = view.project(np.where(front[:, None], camera, [0.0, 0.0, 1.0]))
+    pixels[~front] = 0.0
+    return np.concatenate([pixels, z[:, None]], axis=1)
 
 
 def figures_in_view(

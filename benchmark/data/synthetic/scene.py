@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from benchmark.data.synthetic import annotations as ann
-from benchmark.data.synthetic.body import world_joints
+from benchmark.data.synthetic.body import world_body
 from benchmark.data.synthetic.config import SynthConfig
 from benchmark.data.synthetic.ego import GRID_DT_S, EgoPath, make_ego_path
 from benchmark.data.synthetic.pedestrians import Look, Pedestrian, make_pedestrians
@@ -27,6 +27,7 @@ from benchmark.data.synthetic.render import (
     draw_figure,
     draw_scenery,
     figures_in_view,
+    toe_pixels,
 )
 from benchmark.data.synthetic.rig import Camera, camera_rig, image_view, yaw_quaternion
 from benchmark.data.synthetic.street import Scenery
@@ -131,8 +132,9 @@ def _render_channel(
     times = scene.seconds(times_us)
     ego_xy, ego_yaw = ego.at(times)
     world = np.zeros((len(cast.peds), len(times), 17, 3))
+    world_toes = np.zeros((len(cast.peds), len(times), 2, 3))
     for i, ped in enumerate(cast.peds):
-        world[i] = world_joints(ped.state_at(times))
+        world[i], world_toes[i] = world_body(ped.state_at(times))
     base = background(cfg.image_width, cfg.image_height, camera.cy_px, tint)
     rows: dict[str, list] = {"token": [], "sample_data_token": [], "instance_token": [],
                              "joints": []}
@@ -144,7 +146,8 @@ def _render_channel(
         camera_joints = view.to_camera(world[:, n])
         for p, pixels, inside in figures_in_view(view, camera_joints, cfg.image_width,
                                                  cfg.image_height, cfg.render_range_m):
-            figure = Figure(camera_joints[p], pixels, cast.peds[p].height, cast.looks[p])
+            figure = Figure(camera_joints[p], pixels, cast.peds[p].height, cast.looks[p],
+                            toe_pixels(view, world_toes[p, n]))
             draw_figure(image, figure, camera.focal_px, camera.translation[2])
             rows["token"].append(scene.token("joints", sd_tokens[n], p))
             rows["sample_data_token"].append(sd_tokens[n])

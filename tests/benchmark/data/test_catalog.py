@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 import benchmark.data.synthetic as synthetic
@@ -47,3 +49,22 @@ def test_tests_never_build_the_default_by_accident(monkeypatch, tmp_path):
     monkeypatch.setenv(catalog.NO_DEFAULT_BUILD_ENV, "1")
     with pytest.raises(DatasetError, match="not built"):
         catalog.resolve_dataset(None)
+
+
+def test_a_default_from_another_pedbench_version_is_rebuilt(small_default, capsys):
+    """A cached default made by an older generator (another world) is not reused: the
+    records of today's leaderboard are on today's world."""
+    first = catalog.resolve_dataset(None, progress=False)
+    manifest = first.path / "manifest.json"
+    payload = json.loads(manifest.read_text())
+    payload["source"]["synthetic_config"]["generator_version"] -= 1
+    manifest.write_text(json.dumps(payload))
+    config = paths.dataroots_dir() / "synthetic" / synthetic.DEFAULT_CONFIG.version / \
+        "synthetic_config.json"
+    old = json.loads(config.read_text())
+    config.write_text(json.dumps({**old, "generator_version": old["generator_version"] - 1}))
+    capsys.readouterr()
+    again = catalog.resolve_dataset(None, progress=False)
+    assert "another pedbench version" in capsys.readouterr().err
+    assert len(small_default) == 2  # the old dataroot was regenerated too
+    assert again.fingerprint == first.fingerprint
