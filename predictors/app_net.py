@@ -6,32 +6,62 @@ convolutions): RGB scaled to [0, 1], its centre ``image_crop`` fraction kept (a 
 the person's box, so the person fills the middle half of it), resized to ``image_size``
 (area averaging when shrinking), normalised with ImageNet's mean and standard deviation
 (so a torchvision checkpoint given with ``pretrained=PATH`` sees what it was trained on),
-MobileNetV3-Small's pooled 576 features, a linear projection to ``image_features`` values
-with ReLU. Temporal
-convolutions across the frames (with the viewing geometry by default), concatenation with
-DiPA's trajectory encoding, DiPA's decoder, and DiPA's loss, end to end: see
+MobileNetV3-Small's pooled 576 features. What the frame passes on (``image_input``):
+
+- ``keypoints`` (default): the pose head's 40 predicted pose targets of stage 1 (17
+  keypoints and three cue offsets, standardised: :func:`pose_targets`), a bottleneck that
+  carries the body's posture and which way it faces, but hardly who the person is.
+- ``features``: a learnt linear projection of the 576 features to ``image_features`` values
+  with ReLU. Measured on the default world, this overfits: the train loss keeps falling
+  while the val loss rises from epoch ~25, because clothing and build identify the few
+  hundred training pedestrians, and the network memorises each one's future instead of
+  reading the pose. Its modes end up worse than DiPA's.
+
+Then temporal convolutions across the frames (with the viewing geometry by default),
+concatenation with DiPA's trajectory encoding, DiPA's decoder and DiPA's loss: see
 :mod:`predictors.appearance`.
 
-Training has up to three stages, in one ``fit``:
+Training has up to four stages, in one ``fit``, each resumable from its own subfolder:
 
 1. **Pose pretraining** (``pose_epochs``, default 3; needs the dataset's keypoints): the CNN
-   and a linear head regress the 17 keypoints (x, y in crop coordinates, joints with a
-   positive score) of every distinct training crop; mean squared error, validated on the
-   val split's crops. No ImageNet weights can be loaded offline, and the mode loss alone
-   gives the CNN too weak a signal to learn a body from scratch in a CPU budget (measured:
-   without this stage ``app_net`` only matched DiPA); pose supervision teaches it where
-   the joints are in a few epochs. At test time ``app_net`` still sees only the crops.
-2. **Appearance network on frozen image features** (DiPA's ``epochs`` and ``patience``):
-   every distinct train and val crop is encoded once by the frozen CNN (eval mode); the
-   projection, the temporal convolutions and DiPA train on those cached features with
-   DiPA's loss, as cheap per epoch as ``app_pose``.
-3. **End-to-end fine-tuning** (``finetune_epochs``, default 0): everything, CNN included,
-   with DiPA's loss, the DiPA part at ``finetune_lr_scale`` of the learning rate; the
-   paper's App-net trains its CNN against the mode loss, and this stage does that, at
-   minutes per epoch on a CPU.
+   and a linear pose head regress every distinct training crop's pose targets (its 17
+   keypoints and three offsets: nose − ears, ankles − hips, shoulders − hips), each
+   standardised over the training crops (:func:`standardisation` says why), squared error
+   where seen, validated on the val split's crops. No ImageNet weights can be loaded
+   offline, and the mode loss alone gives the CNN too weak a signal to learn a body from
+   scratch in a CPU budget (measured: without this stage ``app_net`` only matched DiPA);
+   pose supervision teaches it where the joints are in a few epochs. At test time
+   ``app_net`` still sees only the crops. With the keypoint bottleneck the stage is
+   *cross-fitted* (``pose_folds``, default 2): the training pedestrians are split into
+   folds by track, one estimator is trained per fold on the others' crops, and stage 3
+   sees every training crop through an estimator that never saw it; the network keeps
+   estimator 1 (trained without fold 1) for val and test crops. Without it stage 3 reads
+   the estimator's poses on its own training crops, which are better than on new crops
+   (measured: standardised error 0.22 on them against 0.40 on val), learns to trust them
+   too much, and its forecasts are overconfident on the test split (NLL worse than
+   DiPA's). The folds cost no extra steps: each estimator trains on a fold's share.
+2. **Trajectory warm start** (``warm_start``, default on): DiPA alone, trained exactly as
+   ``dipa`` is, then copied into the network with the decoder's weights on the appearance
+   features at zero, so the network starts as that DiPA
+   (:func:`predictors.appearance.warm_start`). Measured without it on the default world:
+   the appearance branch overfits the few hundred training pedestrians (train loss falling
+   while val loss rises from epoch ~25) before the trajectory part has converged, and
+   early stopping returns a network whose modes are worse than DiPA's on every set.
+3. **Appearance network on the frozen CNN** (DiPA's ``epochs`` and ``patience``): every
+   distinct train and val crop is encoded once by the frozen CNN (eval mode); the temporal
+   convolutions and DiPA (and the projection, with ``image_input=features``) train on
+   those cached encodings with DiPA's loss, as cheap per epoch as ``app_pose``; after a
+   warm start the DiPA part learns at ``trajectory_lr_scale`` of the rate, the likelihood
+   term is at full weight from the first epoch, and the warm-started weights are kept
+   unless an epoch beats them on val. The CNN and the pose head stay as stage 1 left them.
+4. **End-to-end fine-tuning** (``finetune_epochs``, default 0): everything, CNN and pose
+   head included, with DiPA's loss, the DiPA part at a further ``finetune_lr_scale`` of the
+   learning rate; the paper's App-net trains its CNN against the mode loss, and this stage
+   does that, at minutes per epoch on a CPU.
 
-With ``pose_epochs=0`` stage 2 runs on a randomly initialised CNN (a trajectory warm-up in
-effect) and stage 3 is the only one that teaches the CNN, as the paper describes.
+With ``image_input=features pose_epochs=0`` stage 3 runs on a randomly initialised CNN and
+stage 4 is the only one that teaches the CNN, as the paper describes; it needs no keypoints
+in the dataset.
 
 No augmentation: a mirrored crop faces the other way in the world, so flipping would teach
 the wrong direction.
@@ -65,9 +95,10 @@ from predictors.appearance import (
     AppearancePredictor,
     require_input,
     view_features,
+    warm_start,
 )
 from predictors.checkpoints import TimeGrid
-from predictors.dipa import AgentFrames, ConfigError, MixtureObjective
+from predictors.dipa import AgentFrames, ConfigError, DiPANetwork, MixtureObjective
 from predictors.mobilenet import (
     FEATURES,
     IMAGENET_MEAN,
@@ -78,33 +109,47 @@ from predictors.mobilenet import (
 from predictors.training import TensorBatches, seeded, train_model
 
 NAME = "app_net"
+#: Pose targets of stage 1 (:func:`pose_targets`) and per-frame channels of the keypoint
+#: bottleneck: x, y of 17 joints and three relative offsets, each standardised.
+KEYPOINT_CHANNELS = 17 * 2 + 3 * 2
+IMAGE_INPUTS = ("keypoints", "features")
 # Instances per History while the split's positions and views are gathered.
 _GATHER_BATCH = 4096
 # Most distinct crops encoded in one pass at inference (bounds activation memory).
 _ENCODE_CHUNK = 1024
 #: BatchNorm momentum of the CNN (torchvision's is 0.01; see :class:`CropEncoder`).
 BATCH_NORM_MOMENTUM = 0.1
-#: Defaults that differ from DiPA's (none: stage 2 trains like DiPA).
+#: Defaults that differ from DiPA's (none: stages 2 and 3 train like DiPA).
 APP_NET_DEFAULTS: dict[str, Any] = {}
 
 
 @dataclass(frozen=True)
 class AppNetOptions(AppearanceOptions):
     """``image_crop``: centre fraction of each crop the CNN sees; ``image_size``: side it is
-    resized to (pixels); ``image_features``: per-frame encoding after the projection;
-    ``pose_epochs``: epochs of pose pretraining of the CNN (0: none; see the module
-    docstring); ``pose_batch_size``: crops per pose batch; ``finetune_epochs``: epochs of
-    end-to-end training after the frozen-feature stage; ``finetune_lr_scale``: the DiPA
-    part's learning rate while fine-tuning, as a fraction of the rest's;
-    ``windows_per_group``: consecutive instances kept together in a fine-tuning batch;
-    ``pretrained``: a local torchvision ``mobilenet_v3_small`` state-dict file (None: train
-    from scratch)."""
+    resized to (pixels); ``image_input``: what the temporal convolutions get per frame,
+    ``keypoints`` (the pose head's 40 standardised pose targets, the default; needs
+    ``pose_epochs`` ≥ 1) or ``features`` (a learnt projection of the CNN's 576 features);
+    ``image_features``: per-frame encoding after that projection; ``pose_epochs``: epochs
+    of pose pretraining of the CNN (0: none; see the module docstring); ``pose_folds``:
+    cross-fitting of the pose stage with ``image_input=keypoints`` (1: none; with
+    ``features`` one CNN is always used, as the folds' features would not be comparable);
+    ``pose_batch_size``: crops per pose batch; ``warm_start``: train DiPA alone first and
+    start the network from it; ``trajectory_lr_scale``: the DiPA part's learning rate after
+    the warm start, as a fraction of the rest's; ``finetune_epochs``: epochs of end-to-end
+    training after the frozen-CNN stage; ``finetune_lr_scale``: the DiPA part's learning
+    rate while fine-tuning, as a further fraction; ``windows_per_group``: consecutive
+    instances kept together in a fine-tuning batch; ``pretrained``: a local torchvision
+    ``mobilenet_v3_small`` state-dict file (None: train from scratch)."""
 
     image_crop: float = 0.6
     image_size: int = 40
+    image_input: str = "keypoints"
     image_features: int = 32
     pose_epochs: int = 3
+    pose_folds: int = 2
     pose_batch_size: int = 128
+    warm_start: bool = True
+    trajectory_lr_scale: float = 0.1
     finetune_epochs: int = 0
     finetune_lr_scale: float = 0.1
     windows_per_group: int = 16
@@ -112,11 +157,11 @@ class AppNetOptions(AppearanceOptions):
 
 
 class CropEncoder(nn.Module):
-    """(U, S, S, 3) uint8 distinct crops and (B, H) indices into them -> (B, H, F) per-frame
-    features (the remaining inputs are passed through)."""
+    """(U, S, S, 3) uint8 distinct crops and (B, H) indices into them -> (B, H, channels)
+    per-frame features (the remaining inputs are passed through)."""
 
     def __init__(self, image_crop: float, image_size: int, features: int,
-                 pretrained: str | None) -> None:
+                 pretrained: str | None, image_input: str = "keypoints") -> None:
         super().__init__()
         self.cnn = MobileNetV3Small(num_classes=None)
         if pretrained:
@@ -130,7 +175,11 @@ class CropEncoder(nn.Module):
         for module in self.cnn.modules():
             if isinstance(module, nn.BatchNorm2d):
                 module.momentum = BATCH_NORM_MOMENTUM
-        self.project = nn.Linear(FEATURES, features)
+        #: The pose head of stage 1: 576 features -> standardised pose targets.
+        self.pose_head = nn.Linear(FEATURES, KEYPOINT_CHANNELS)
+        self.keypoints = image_input == "keypoints"
+        self.project = None if self.keypoints else nn.Linear(FEATURES, features)
+        self.channels = KEYPOINT_CHANNELS if self.keypoints else features
         self.image_crop, self.image_size = image_crop, image_size
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1),
                              persistent=False)
@@ -142,7 +191,10 @@ class CropEncoder(nn.Module):
         return self.project_features(self.cnn_features(crops))
 
     def project_features(self, features: Tensor) -> Tensor:
-        """(..., 576) CNN features -> (..., F) per-frame features."""
+        """(..., 576) CNN features -> (..., channels) per-frame features: the predicted
+        keypoints, or the ReLU of the learnt projection."""
+        if self.project is None:
+            return self.pose_head(features)
         return functional.relu(self.project(features))
 
     def cnn_features(self, crops: Tensor) -> Tensor:
@@ -233,23 +285,35 @@ class AppNet(AppearancePredictor):
     name = NAME
     appearance_input = "crops"
     options_type = AppNetOptions
+    # 2: the pose head and the standardised pose targets are part of the network.
+    checkpoint_format = 2
 
     def __init__(self, *, device: str | None = None, threads: int | None = None,
                  **options: Any) -> None:
         super().__init__(device=device, threads=threads or os.cpu_count() or 1,
                          **{**APP_NET_DEFAULTS, **options})
-        for name in ("image_crop", "finetune_lr_scale"):
+        for name in ("image_crop", "finetune_lr_scale", "trajectory_lr_scale"):
             if not 0.0 < getattr(self.options, name) <= 1.0:
                 raise ConfigError(f"predictor {self.name!r}: option {name}="
                                   f"{getattr(self.options, name)!r} must be in (0, 1]")
+        if self.options.image_input not in IMAGE_INPUTS:
+            raise ConfigError(f"predictor {self.name!r}: option image_input="
+                              f"{self.options.image_input!r} must be one of "
+                              f"{', '.join(IMAGE_INPUTS)}")
+        if self.options.image_input == "keypoints" and not self.options.pose_epochs:
+            raise ConfigError(f"predictor {self.name!r}: image_input=keypoints takes its "
+                              "keypoints from the pose stage, so it needs pose_epochs of at "
+                              "least 1; without keypoints in the dataset use "
+                              "image_input=features pose_epochs=0")
         if self.options.pose_epochs:
             # Training reads the keypoints (pose pretraining); predicting does not use them.
             self.inputs = self.inputs | {"keypoints"}
 
     def build_network(self, grid: TimeGrid) -> AppearanceNetwork:
         o = self.options
-        encoder = CropEncoder(o.image_crop, o.image_size, o.image_features, o.pretrained)
-        return AppearanceNetwork(self.settings, grid, o.image_features, o, encoder)
+        encoder = CropEncoder(o.image_crop, o.image_size, o.image_features, o.pretrained,
+                              o.image_input)
+        return AppearanceNetwork(self.settings, grid, encoder.channels, o, encoder)
 
     def frame_inputs(self, history: History, agent: AgentFrames) -> tuple[Tensor, ...]:
         require_input(history.crops, self.name, "crops")
@@ -291,15 +355,25 @@ class AppNet(AppearancePredictor):
             val_batches = self._batches(val, shuffle=False)
             network = self.build_network(grid).to(self.device)
             encoder = network.frame_encoder
+            # The pose estimator that encodes each distinct train crop for stage 3: the
+            # network's own unless the pose stage is cross-fitted.
+            estimators: tuple[NDArrayI64, NDArrayI64, list[CropEncoder]] | None = None
             if self.options.pose_epochs:
-                summaries["pose"] = self._pretrain_pose(encoder, train, val, seed, key,
-                                                        stage("pose"), progress)
+                estimators = self._pretrain_pose(encoder, train, val, seed, key, stage,
+                                                 progress, summaries)
+            if self.options.warm_start:
+                summaries["trajectory"] = self._train_trajectory(
+                    network, grid, train_batches, val_batches, seed, key,
+                    stage("trajectory"), progress)
+                network.dipa_lr_scale = self.options.trajectory_lr_scale
             summaries["frozen"] = self._train_frozen(network, train_batches, val_batches,
-                                                     seed, key, stage("frozen"), progress)
+                                                     seed, key, stage("frozen"), progress,
+                                                     estimators)
             summary = summaries["frozen"]
             if self.options.finetune_epochs:
-                network.dipa_lr_scale = self.options.finetune_lr_scale
-                # Stage 2 already ramped the likelihood term up; keep it at full weight.
+                network.dipa_lr_scale = self.options.finetune_lr_scale * (
+                    self.options.trajectory_lr_scale if self.options.warm_start else 1.0)
+                # Stage 2 or 3 already ramped the likelihood term up; keep it at full weight.
                 objective = MixtureObjective(replace(self.settings.schedule(), nll_ramp_epochs=0))
                 options = replace(self.settings.train_options(),
                                   epochs=self.options.finetune_epochs)
@@ -316,43 +390,102 @@ class AppNet(AppearancePredictor):
                                    for name, s in summaries.items()}
 
     def _pretrain_pose(self, encoder: CropEncoder, train: TrainingSplit, val: TrainingSplit,
-                       seed: int, key: dict[str, Any], workdir: Path | None,
-                       progress: bool) -> Any:
-        """Stage 1: the CNN and a linear keypoint head regress each distinct crop's joints."""
-        train_rows, train_points = crop_keypoints(train)
-        val_rows, val_points = crop_keypoints(val)
-        val_rows, val_points = val_rows[:_POSE_VAL_CROPS], val_points[:_POSE_VAL_CROPS]
+                       seed: int, key: dict[str, Any], stage: Any, progress: bool,
+                       summaries: dict[str, Any]
+                       ) -> tuple[NDArrayI64, NDArrayI64, list[CropEncoder]]:
+        """Stage 1: the CNN and the pose head regress each distinct crop's standardised
+        pose targets (:func:`pose_targets`), cross-fitted over ``pose_folds`` folds of the
+        training pedestrians with the keypoint bottleneck. Returns the distinct train
+        crop rows and, per row, the fold whose estimator did not see it (its index into the
+        returned estimators; estimator 0 is the network's own)."""
+        rows, targets = pose_targets(*crop_keypoints(train))
+        val_rows, val_targets = pose_targets(*crop_keypoints(val))
+        val_rows, val_targets = val_rows[:_POSE_VAL_CROPS], val_targets[:_POSE_VAL_CROPS]
+        mean, std = standardisation(targets)
+        targets, val_targets = (standardise(t, mean, std) for t in (targets, val_targets))
+        folds = self.options.pose_folds if encoder.keypoints else 1
+        fold = track_folds(np.asarray(train.crop_table()[0]), rows, folds)
         crops = train.crop_table()[1]
-        model = _PoseModel(encoder).to(self.device)
-        # Every epoch is kept if it improves at all: the error is ~1e-3 crop units², below
-        # DiPA's min_delta, and there are only a few epochs.
+        # Every epoch is kept if it improves at all: there are only a few.
         options = replace(self.settings.train_options(), epochs=self.options.pose_epochs,
-                          patience=self.options.pose_epochs, monitor="pose_mse", min_delta=0.0)
-        size = self.options.pose_batch_size
-        return train_model(
-            model, _PoseObjective(),
-            CropRowBatches(train_rows, train_points, crops, size, shuffle=True,
-                           device=self.device),
-            CropRowBatches(val_rows, val_points, val.crop_table()[1], _ENCODE_CHUNK,
-                           shuffle=False, device=self.device),
-            options, seed=seed, key={**key, "stage": "pose"}, workdir=workdir,
-            progress=progress, desc=f"train {self.name} (pose pretraining)")
+                          patience=self.options.pose_epochs, monitor="pose_error",
+                          min_delta=0.0)
+        size, o = self.options.pose_batch_size, self.options
+        estimators = []
+        for f in range(folds):
+            # Estimator f learns from the other folds' pedestrians and encodes fold f's.
+            own = encoder if f == 0 else CropEncoder(o.image_crop, o.image_size,
+                                                     o.image_features, o.pretrained,
+                                                     o.image_input).to(self.device)
+            keep = fold != f if folds > 1 else np.ones(len(rows), bool)
+            name = "pose" if folds == 1 else f"pose{f + 1}"
+            summaries[name] = train_model(
+                _PoseModel(own), _PoseObjective(),
+                CropRowBatches(rows[keep], targets[keep], crops, size, shuffle=True,
+                               device=self.device),
+                CropRowBatches(val_rows, val_targets, val.crop_table()[1], _ENCODE_CHUNK,
+                               shuffle=False, device=self.device),
+                options, seed=seed, key={**key, "stage": name}, workdir=stage(name),
+                progress=progress, desc=f"train {self.name} (pose pretraining"
+                + ("" if folds == 1 else f", fold {f + 1} of {folds}") + ")")
+            estimators.append(own)
+        return rows, fold, estimators
+
+    def _train_trajectory(self, network: AppearanceNetwork, grid: TimeGrid,
+                          train: GroupedCropBatches, val: GroupedCropBatches, seed: int,
+                          key: dict[str, Any], workdir: Path | None, progress: bool) -> Any:
+        """Stage 2, the warm start: DiPA alone, trained as ``dipa`` trains, then copied into
+        the network (:func:`predictors.appearance.warm_start`)."""
+        trajectory = DiPANetwork(self.settings, grid).to(self.device)
+
+        def motion_only(batches: GroupedCropBatches, shuffle: bool) -> TensorBatches:
+            return TensorBatches(batches.tensors[0], batches.tensors[-1], shuffle=shuffle,
+                                 batch_size=self.settings.batch_size if shuffle else 4096)
+
+        summary = train_model(trajectory, self.objective(), motion_only(train, True),
+                              motion_only(val, False), self.settings.train_options(),
+                              seed=seed, key={**key, "stage": "trajectory"}, workdir=workdir,
+                              progress=progress, desc=f"train {self.name} (trajectory)")
+        warm_start(network, trajectory)
+        return summary
 
     def _train_frozen(self, network: AppearanceNetwork, train: GroupedCropBatches,
                       val: GroupedCropBatches, seed: int, key: dict[str, Any],
-                      workdir: Path | None, progress: bool) -> Any:
-        """Stage 2: everything but the CNN, on each distinct crop's CNN features computed
-        once (eval mode, as at inference)."""
+                      workdir: Path | None, progress: bool,
+                      estimators: tuple[NDArrayI64, NDArrayI64, list[CropEncoder]] | None,
+                      ) -> Any:
+        """Stage 3: everything but the CNN and its pose head, on each distinct crop's
+        encoding computed once (eval mode, as at inference): by the estimator that did not
+        see the crop in stage 1, and by the network's own for val crops."""
         encoder = network.frame_encoder
         rows = np.unique(np.concatenate([train.crop_index.ravel(), val.crop_index.ravel()]))
         rows = rows[rows >= 0]
-        encoder.eval()
+        which = np.zeros(len(rows), np.int64)
+        models = [encoder]
+        if estimators is not None:
+            fitted_rows, fold, models = estimators
+            at = np.searchsorted(rows, fitted_rows)
+            which[at] = fold
+        projected = encoder.keypoints
+        for model in models:
+            model.eval()
+        table = None
         with torch.no_grad():
-            table = torch.cat([
-                encoder.cnn_features(torch.from_numpy(
-                    np.take(train.crops, rows[i : i + _ENCODE_CHUNK], axis=0)).to(self.device))
-                for i in range(0, len(rows), _ENCODE_CHUNK)])
-        model = _FrozenImages(network, table)
+            for i, model in enumerate(models):
+                picked = rows[which == i]
+                parts = []
+                for start in range(0, len(picked), _ENCODE_CHUNK):
+                    crops = torch.from_numpy(np.take(
+                        train.crops, picked[start : start + _ENCODE_CHUNK], axis=0))
+                    out = model.cnn_features(crops.to(self.device))
+                    parts.append(model.project_features(out) if projected else out)
+                if not parts:
+                    continue
+                block = torch.cat(parts)
+                if table is None:
+                    table = block.new_zeros((len(rows), block.shape[1]))
+                table[torch.from_numpy(np.flatnonzero(which == i)).to(self.device)] = block
+        model = _FrozenImages(network, table, projected)
 
         def cached(batches: GroupedCropBatches, shuffle: bool) -> TensorBatches:
             index = torch.from_numpy(np.searchsorted(rows, batches.crop_index)).to(self.device)
@@ -360,10 +493,16 @@ class AppNet(AppearancePredictor):
             return TensorBatches(motion, index, *rest, batch_size=self.settings.batch_size
                                  if shuffle else 4096, shuffle=shuffle)
 
-        return train_model(model, self.objective(), cached(train, True), cached(val, False),
+        objective = self.objective()
+        if self.options.warm_start:
+            # The warm start already ramped the likelihood term up; keep it at full weight,
+            # and keep the warm-started weights unless an epoch beats them on val.
+            objective = MixtureObjective(replace(self.settings.schedule(), nll_ramp_epochs=0))
+        return train_model(model, objective, cached(train, True), cached(val, False),
                            self.settings.train_options(), seed=seed,
                            key={**key, "stage": "frozen"}, workdir=workdir,
-                           progress=progress, desc=f"train {self.name}")
+                           progress=progress, desc=f"train {self.name}",
+                           keep_start=self.options.warm_start)
 
 
 #: Val crops the pose stage is validated on (the first ones of the val split's distinct
@@ -393,14 +532,71 @@ def crop_keypoints(split: TrainingSplit) -> tuple[NDArrayI64, np.ndarray]:
     return rows, stacked.astype(np.float32)
 
 
+def track_folds(crop_index: NDArrayI64, rows: NDArrayI64, folds: int) -> NDArrayI64:
+    """(U,) fold of each of the sorted distinct crop ``rows``: the crops of one track (found
+    as the crops linked by shared windows of ``crop_index`` (N, H)) share a fold, tracks
+    alternating between the folds in the order of their first crop."""
+    if folds == 1:
+        return np.zeros(len(rows), np.int64)
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    index = np.searchsorted(rows, crop_index)
+    seen = crop_index >= 0
+    a, b = index[:, :-1][seen[:, :-1] & seen[:, 1:]], index[:, 1:][seen[:, :-1] & seen[:, 1:]]
+    graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(len(rows), len(rows)))
+    _, component = connected_components(graph, directed=False)
+    return (component % folds).astype(np.int64)
+
+
+def pose_targets(rows: NDArrayI64, points: np.ndarray) -> tuple[NDArrayI64, np.ndarray]:
+    """(U, 40, 2) pose targets of (U, 17, 3) keypoints: value and weight (1 where seen).
+
+    The 17 joints' x − 0.5 and y − 0.5, then three offsets that carry the cues with a small
+    spread of their own: nose − mean of the ears (which way the head faces), mean of the
+    ankles − mean of the hips (a step), mean of the shoulders − mean of the hips (a lean),
+    each x and y; an offset is seen where all its joints are."""
+    xy, seen = points[..., :2] - 0.5, points[..., 2] > 0
+
+    def offset(a: list[int], b: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        return (xy[:, a].mean(1) - xy[:, b].mean(1),
+                np.repeat(seen[:, a + b].all(1, keepdims=True), 2, axis=1))
+
+    parts = [offset([0], [3, 4]), offset([15, 16], [11, 12]), offset([5, 6], [11, 12])]
+    values = np.concatenate([xy.reshape(len(xy), -1), *(v for v, _ in parts)], axis=1)
+    weights = np.concatenate([np.repeat(seen, 2, axis=1), *(w for _, w in parts)], axis=1)
+    return rows, np.stack([values, weights.astype(values.dtype)], axis=-1).astype(np.float32)
+
+
+def standardisation(targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and standard deviation of each pose target over the crops where it is seen.
+
+    Standardising matters: in crop units the swinging legs dominate a plain squared error
+    (the nose's offset from the ears spreads by ~0.02 of the crop), and a CNN trained on it
+    from scratch learns the mean pose only (measured on the default world: validation R²
+    below 0 in crop units, 0.33 and 81 % of profile heads' facing right after two epochs on
+    15,000 crops standardised)."""
+    values, weights = targets[..., 0], targets[..., 1]
+    count = np.maximum(weights.sum(0), 1.0)
+    mean = (values * weights).sum(0) / count
+    var = (np.square(values - mean) * weights).sum(0) / count
+    return mean.astype(np.float32), np.sqrt(var + 1e-8).astype(np.float32)
+
+
+def standardise(targets: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
+    out = targets.copy()
+    out[..., 0] = (targets[..., 0] - mean) / std * targets[..., 1]
+    return out
+
+
 class CropRowBatches:
-    """Batches of (crops (U, S, S, 3) uint8, keypoints (U, 17, 3)) for given crop rows,
+    """Batches of (crops (U, S, S, 3) uint8, targets (U, C, 2)) for given crop rows,
     reshuffled per epoch from a seed; each batch's rows are read in ascending order (the
     crop array may be a memory map)."""
 
-    def __init__(self, rows: NDArrayI64, keypoints: np.ndarray, crops: np.ndarray,
+    def __init__(self, rows: NDArrayI64, targets: np.ndarray, crops: np.ndarray,
                  batch_size: int, *, shuffle: bool, device: torch.device) -> None:
-        self.rows, self.keypoints, self.crops = rows, torch.from_numpy(keypoints), crops
+        self.rows, self.targets, self.crops = rows, torch.from_numpy(targets), crops
         self.batch_size, self.shuffle, self.device = batch_size, shuffle, device
 
     def __len__(self) -> int:
@@ -412,30 +608,29 @@ class CropRowBatches:
         for start in range(0, len(order), self.batch_size):
             picked = np.sort(order[start : start + self.batch_size])
             crops = torch.from_numpy(np.take(self.crops, self.rows[picked], axis=0))
-            yield crops.to(self.device), self.keypoints[picked].to(self.device)
+            yield crops.to(self.device), self.targets[picked].to(self.device)
 
 
 class _PoseModel(nn.Module):
-    """The crop encoder's CNN with a linear head: crops -> (U, 17, 2) keypoint x, y."""
+    """The crop encoder's CNN and pose head: crops -> (U, 40) standardised pose targets."""
 
     def __init__(self, encoder: CropEncoder) -> None:
         super().__init__()
         self.encoder = encoder
-        self.head = nn.Linear(FEATURES, 17 * 2)
 
     def forward(self, crops: Tensor) -> Tensor:
-        return self.head(self.encoder.cnn_features(crops)).view(-1, 17, 2)
+        return self.encoder.pose_head(self.encoder.cnn_features(crops))
 
 
 class _PoseObjective:
-    """Mean squared error of the keypoint positions (crop coordinates, centred) over the
-    joints with a positive score."""
+    """Mean squared error of the standardised pose targets where they are seen (1.0: no
+    better than the mean pose)."""
 
     @staticmethod
     def _error(model: nn.Module, batch: tuple[Tensor, Tensor]) -> tuple[Tensor, Tensor]:
-        crops, points = batch
-        seen = (points[..., 2] > 0).float()
-        squared = (model(crops) - (points[..., :2] - 0.5)).square().sum(-1)
+        crops, targets = batch
+        seen = targets[..., 1]
+        squared = (model(crops) - targets[..., 0]).square()
         return (squared * seen).sum(), seen.sum()
 
     def loss(self, model: nn.Module, batch: Any, epoch: int) -> Tensor:
@@ -447,27 +642,31 @@ class _PoseObjective:
         for batch in batches:
             t, c = self._error(model, batch)
             total, count = total + float(t), count + float(c)
-        return {"pose_mse": total / max(count, 1.0)}
+        return {"pose_error": total / max(count, 1.0)}
 
 
 class _FrozenImages(nn.Module):
     """An appearance network whose CNN is replaced by a table of its features: forward
     takes (motion, (B, H) rows of the table, *views) like the network takes crops. Only the
-    parameters outside the CNN train."""
+    parameters outside the CNN and its pose head train."""
 
-    def __init__(self, network: AppearanceNetwork, table: Tensor) -> None:
+    def __init__(self, network: AppearanceNetwork, table: Tensor, projected: bool) -> None:
         super().__init__()
         self.network = network
         self.table = table  # a plain attribute: not saved in the resume states
+        self.projected = projected  # the table holds the frames' final encodings
 
     def optimizer_groups(self) -> list[dict]:
-        cnn = {id(p) for p in self.network.frame_encoder.cnn.parameters()}
-        return [{"params": [p for p in self.network.parameters() if id(p) not in cnn],
-                 "lr_scale": 1.0}]
+        """The network's groups (DiPA at its scale, the rest at 1) less the CNN and the
+        pose head."""
+        encoder = self.network.frame_encoder
+        frozen = {id(p) for p in (*encoder.cnn.parameters(), *encoder.pose_head.parameters())}
+        return [{**group, "params": [p for p in group["params"] if id(p) not in frozen]}
+                for group in self.network.optimizer_groups()]
 
     def forward(self, motion: Tensor, index: Tensor, *rest: Tensor) -> Any:
         net = self.network
-        per_frame = net.frame_encoder.project_features(self.table[index])
-        if rest:
-            per_frame = torch.cat([per_frame, rest[0]], dim=-1)
-        return net.dipa(motion, net.appearance(per_frame))
+        per_frame = self.table[index]
+        if not self.projected:
+            per_frame = net.frame_encoder.project_features(per_frame)
+        return net.decode(motion, per_frame, *rest)

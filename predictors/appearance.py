@@ -54,12 +54,16 @@ CHECKPOINT_FORMAT = 1
 class AppearanceOptions:
     """The options an appearance predictor adds to :class:`DiPAConfig`.
 
-    ``views``: use the viewing geometry (see the module docstring). The appearance branch:
+    ``views``: use the viewing geometry (see the module docstring). ``appearance_dropout``:
+    in training, each per-frame appearance value (not the geometry) is zeroed with this
+    probability (and the rest scaled up), so the network cannot lean on any one of them.
+    The appearance branch:
     ``appearance_layers`` temporal convolutions of ``appearance_channels`` channels (kernel 3)
     over the H frames, flattened into ``appearance_features`` values.
     """
 
     views: bool = True
+    appearance_dropout: float = 0.0
     appearance_channels: int = 64
     appearance_layers: int = 2
     appearance_features: int = 64
@@ -139,6 +143,9 @@ class AppearanceNetwork(nn.Module):
         super().__init__()
         channels = frame_channels + (VIEW_CHANNELS if options.views else 0)
         self.frame_encoder = frame_encoder
+        # Identity at 0, so that no random numbers are drawn (trainings stay as they were).
+        self.dropout = nn.Dropout(options.appearance_dropout) if options.appearance_dropout \
+            else nn.Identity()
         self.appearance = TrajectoryEncoder(grid.history_steps, channels,
                                             options.appearance_channels,
                                             options.appearance_layers,
@@ -164,8 +171,13 @@ class AppearanceNetwork(nn.Module):
             rest = appearance[1:]
         else:
             per_frame, rest = self.frame_encoder(*appearance)
-        if rest:
-            per_frame = torch.cat([per_frame, rest[0]], dim=-1)
+        return self.decode(motion, per_frame, *rest)
+
+    def decode(self, motion: Tensor, per_frame: Tensor, *views: Tensor) -> MixtureOutput:
+        """The mixture from motion, (B, H, C) per-frame appearance and optional views."""
+        per_frame = self.dropout(per_frame)
+        if views:
+            per_frame = torch.cat([per_frame, views[0]], dim=-1)
         return self.dipa(motion, self.appearance(per_frame))
 
 
@@ -187,6 +199,9 @@ class AppearancePredictor(CheckpointedModel):
         self.threads = _coerce(self.name, "threads", threads, "int")
         if self.threads < 1:
             raise ConfigError(f"predictor {self.name!r}: threads must be at least 1")
+        if not 0.0 <= self.options.appearance_dropout < 1.0:
+            raise ConfigError(f"predictor {self.name!r}: option appearance_dropout="
+                              f"{self.options.appearance_dropout!r} must be in [0, 1)")
         wanted = {"positions", self.appearance_input}
         if self.options.views:
             wanted.add("views")
@@ -233,6 +248,21 @@ class AppearancePredictor(CheckpointedModel):
         self.training = {"seed": seed, "epochs_run": summary.epochs_run,
                          "best_epoch": summary.best_epoch + 1,
                          "best_val_loss": summary.best_value}
+
+
+def warm_start(network: AppearanceNetwork, trajectory: DiPANetwork) -> None:
+    """Give ``network`` a trained DiPA's weights so that it starts as that DiPA: every DiPA
+    weight is copied, and the decoder's weights on the appearance features start at zero
+    (the appearance branch then adds to DiPA's forecast only what training teaches it)."""
+    own = network.dipa.state_dict()
+    for name, value in trajectory.state_dict().items():
+        if own[name].shape == value.shape:
+            own[name] = value.clone()
+        else:  # the decoder's first layer: trajectory columns first, then appearance
+            widened = torch.zeros_like(own[name])
+            widened[:, : value.shape[1]] = value
+            own[name] = widened
+    network.dipa.load_state_dict(own)
 
 
 def require_input(history_value: object, predictor: str, name: str) -> None:

@@ -195,6 +195,7 @@ def train_model(
     progress: bool = False,
     desc: str = "train",
     on_epoch_end: Callable[[int, Mapping[str, float]], None] | None = None,
+    keep_start: bool = False,
 ) -> TrainingSummary:
     """Train ``model`` in place and leave it with the best validation epoch's weights.
 
@@ -211,8 +212,13 @@ def train_model(
         progress: show a tqdm bar with the loss and validation metrics.
         desc: label of the progress bar.
         on_epoch_end: called with (0-based epoch, log row) after each epoch is saved.
+        keep_start: validate the starting weights first and keep them unless an epoch
+            beats them (a warm-started model then never ends worse on ``val`` than it
+            began; ``best_epoch`` is -1 when it stays).
     """
     run = _Run(model, objective, options, seed, key, workdir, progress)
+    if keep_start and run.epoch == 0:
+        run.validate_start(val_batches)
     start = run.epoch
     bar = tqdm(total=options.epochs, initial=start, desc=desc, unit="epoch",
                disable=not progress, file=sys.stderr, dynamic_ncols=True)
@@ -257,6 +263,20 @@ class _Run:
         if workdir is not None:
             self._restore(progress)
 
+    def validate_start(self, val_batches: Callable[[], Iterable[Any]]) -> None:
+        """Make the starting weights the best so far, with their validation value."""
+        self.model.eval()
+        with torch.no_grad():
+            self.best_value = float(self._monitored(
+                self.objective.validate(self.model, val_batches())))
+
+    def _monitored(self, metrics: Mapping[str, float]) -> float:
+        value = metrics.get(self.options.monitor)
+        if value is None:
+            raise KeyError(f"validation metrics {sorted(metrics)} lack the monitored "
+                           f"{self.options.monitor!r}")
+        return value
+
     def one_epoch(self, train_batches: Callable[[int], Iterable[Any]],
                   val_batches: Callable[[], Iterable[Any]]) -> dict[str, float]:
         epoch = self.epoch
@@ -267,10 +287,7 @@ class _Run:
         self.model.eval()
         with torch.no_grad():
             metrics = self.objective.validate(self.model, val_batches())
-        value = metrics.get(self.options.monitor)
-        if value is None:
-            raise KeyError(f"validation metrics {sorted(metrics)} lack the monitored "
-                           f"{self.options.monitor!r}")
+        value = self._monitored(metrics)
         if not all(math.isfinite(v) for v in metrics.values()):
             self._diverged(f"the validation metrics are {metrics} after epoch {epoch + 1}")
         improved = value < self.best_value - self.options.min_delta

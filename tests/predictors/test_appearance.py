@@ -145,8 +145,97 @@ def test_app_pose_finds_the_cue_that_trajectories_miss(cue: Dataset, dipa_error)
 
 def test_app_net_finds_the_cue_in_the_crops(cue: Dataset, dipa_error) -> None:
     seeing = _fitted(AppNet(threads=1, **{**ONE_MODE, "epochs": 16}, image_size=16,
-                            image_crop=1.0, pose_epochs=2), cue, rows=512)
+                            image_crop=1.0, pose_epochs=4), cue, rows=512)
     assert _final_error(seeing, cue) < 0.8 * dipa_error
+
+
+def test_the_pose_stage_is_frozen_under_the_trajectory_network(cue: Dataset) -> None:
+    """Stage 2 trains on the frozen pose estimator: however long it runs, the CNN and the
+    pose head are what stage 1 made them, and the frames pass on the 40 pose targets."""
+    options = {"threads": 1, "pose_epochs": 1, "image_size": 16, "batch_size": 64}
+    short = _fitted(AppNet(**options, epochs=1), cue, rows=128)
+    long = _fitted(AppNet(**options, epochs=3), cue, rows=128)
+    encoders = short.network.frame_encoder, long.network.frame_encoder
+    assert encoders[0].project is None and encoders[0].channels == 40
+    for name, value in encoders[0].state_dict().items():
+        torch.testing.assert_close(value, encoders[1].state_dict()[name], rtol=0, atol=0)
+    changed = [not torch.equal(a, b) for a, b in zip(short.network.dipa.parameters(),
+                                                     long.network.dipa.parameters(),
+                                                     strict=True)]
+    assert any(changed)
+
+
+def test_a_warm_started_network_forecasts_what_its_dipa_does(cue: Dataset) -> None:
+    """Before the appearance branch learns anything, the warm-started network is DiPA:
+    same means and weights, whatever the appearance input."""
+    from predictors.appearance import warm_start
+    from predictors.checkpoints import TimeGrid
+    from predictors.dipa import DiPANetwork
+
+    predictor = AppPose(epochs=1)
+    grid = TimeGrid.of(cue.split("train"))
+    with torch.no_grad():
+        torch.manual_seed(0)
+        trajectory = DiPANetwork(predictor.settings, grid)
+        network = predictor.build_network(grid)
+        warm_start(network, trajectory)
+        motion = torch.randn(8, H, 4)
+        appearance = torch.randn(8, H, 51 + 4)
+        ours, theirs = network(motion, appearance), trajectory(motion)
+    torch.testing.assert_close(ours.means, theirs.means)
+    torch.testing.assert_close(ours.logits, theirs.logits)
+
+
+def test_pose_targets_are_the_joints_and_cue_offsets_standardised() -> None:
+    from predictors.app_net import pose_targets, standardisation, standardise
+
+    rng = np.random.default_rng(5)
+    points = np.concatenate([rng.random((50, 17, 2)), np.ones((50, 17, 1))], -1)
+    points[0, 3, 2] = 0.0  # an unseen ear: that joint and the facing offset are unweighted
+    rows, targets = pose_targets(np.arange(50), points.astype(np.float32))
+    assert targets.shape == (50, 40, 2)
+    np.testing.assert_allclose(targets[1, :34, 0], (points[1, :, :2] - 0.5).ravel(), atol=1e-6)
+    facing = points[1, 0, :2] - points[1, [3, 4], :2].mean(0)
+    np.testing.assert_allclose(targets[1, 34:36, 0], facing, atol=1e-6)
+    assert targets[0, [6, 7, 34, 35], 1].tolist() == [0, 0, 0, 0]
+    assert targets[0, [0, 1, 36, 37], 1].tolist() == [1, 1, 1, 1]
+    mean, std = standardisation(targets)
+    scaled = standardise(targets, mean, std)[1:, :, 0]
+    np.testing.assert_allclose(scaled.mean(0), 0.0, atol=0.05)
+    np.testing.assert_allclose(scaled.std(0), 1.0, atol=0.05)
+
+
+def test_cross_fitting_folds_keep_each_track_whole() -> None:
+    """Three stride-1 tracks of 15 crops each: every crop of a track in one fold, tracks
+    alternating; one fold is all zeros."""
+    from predictors.app_net import track_folds
+
+    tracks = [np.arange(start, start + 6)[:, None] + np.arange(H)[None, :]
+              for start in (0, 15, 30)]
+    crop_index = np.concatenate(tracks)
+    rows = np.unique(crop_index)
+    folds = track_folds(crop_index, rows, 2)
+    assert folds.tolist() == [0] * 15 + [1] * 15 + [0] * 15
+    assert not track_folds(crop_index, rows, 1).any()
+
+
+def test_appearance_dropout_acts_in_training_only_and_is_off_by_default(cue: Dataset) -> None:
+    from predictors.checkpoints import TimeGrid
+
+    grid = TimeGrid.of(cue.split("train"))
+    motion, appearance = torch.randn(4, H, 4), torch.randn(4, H, 51 + 4)
+    torch.manual_seed(0)
+    network = AppPose(appearance_dropout=0.5).build_network(grid)
+    with torch.no_grad():
+        network.train()
+        assert not torch.equal(network(motion, appearance).means,
+                               network(motion, appearance).means)
+        network.eval()
+        torch.testing.assert_close(network(motion, appearance).means,
+                                   network(motion, appearance).means, rtol=0, atol=0)
+    assert isinstance(AppPose().build_network(grid).dropout, torch.nn.Identity)
+    with pytest.raises(ConfigError, match="appearance_dropout=1.0 must be in"):
+        AppPose(appearance_dropout=1.0)
 
 
 def test_options_are_checked() -> None:
@@ -159,7 +248,12 @@ def test_options_are_checked() -> None:
     assert AppPose(views="false").inputs == frozenset({"positions", "keypoints"})
     # keypoints for the pose pretraining, unless it is turned off
     assert AppNet().inputs == frozenset({"positions", "crops", "views", "keypoints"})
-    assert AppNet(pose_epochs=0).inputs == frozenset({"positions", "crops", "views"})
+    assert AppNet(image_input="features", pose_epochs=0).inputs == \
+        frozenset({"positions", "crops", "views"})
+    with pytest.raises(ConfigError, match="image_input=keypoints .* needs pose_epochs"):
+        AppNet(pose_epochs=0)
+    with pytest.raises(ConfigError, match="image_input='pixels' must be one of"):
+        AppNet(image_input="pixels")
 
 
 def test_distinct_crops_are_found_by_their_bytes() -> None:
@@ -228,7 +322,7 @@ def test_an_interrupted_app_net_training_resumes_to_the_same_weights(
 
     def interrupted(*args, **kwargs):
         calls["n"] += 1
-        if calls["n"] == 3:  # the end-to-end stage (after pose and frozen), after epoch 2
+        if calls["n"] == 5:  # end to end (after 2 pose folds, trajectory, frozen), epoch 2
             kwargs["on_epoch_end"] = functools.partial(_kill_after, 1)
         return original(*args, **kwargs)
 

@@ -190,3 +190,20 @@ def test_seeded_restores_the_global_torch_state() -> None:
         assert torch.are_deterministic_algorithms_enabled()
     assert torch.equal(torch.rand(1), expected)
     assert epoch_seed(0, 1) != epoch_seed(0, 2) and epoch_seed(0, 1) == epoch_seed(0, 1)
+
+
+def test_keep_start_keeps_starting_weights_no_epoch_beats() -> None:
+    """A warm start that training cannot improve on (here: a zero learning rate after the
+    exact weights) comes back unchanged, with best_epoch -1."""
+    with seeded(0, threads=1):
+        model = nn.Linear(3, 1, bias=False)
+        with torch.no_grad():
+            model.weight.copy_(TRUE_WEIGHTS)
+        start = model.weight.detach().clone()
+        train = TensorBatches(*_data(256, 1), batch_size=32, shuffle=True)
+        val = TensorBatches(*_data(64, 2), batch_size=64, shuffle=False)
+        summary = train_model(model, Regression(), train, val,
+                              _options(epochs=3, learning_rate=0.5), seed=0, key={},
+                              keep_start=True)
+    assert summary.best_epoch == -1
+    torch.testing.assert_close(model.weight, start, rtol=0, atol=0)
