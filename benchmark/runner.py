@@ -87,8 +87,7 @@ def prepare(cfg: RunConfig, dataset: Dataset | None = None):
             hint = (f"; add them with 'pedbench keypoints {dataset.path} --pose oracle' "
                     "(synthetic data) or '--pose blazepose'")
             if plugin.name == "app_net":
-                hint += (", or train without pose pretraining: --config image_input=features "
-                         "--config pose_epochs=0")
+                hint += ", or train without pose pretraining: --config pose_epochs=0"
         elif "views" in missing and dataset.has_crops:
             hint = "; rebuild the dataset with this pedbench, or pass --config views=false"
         raise SkipPredictor(

@@ -8,14 +8,16 @@ the person's box, so the person fills the middle half of it), resized to ``image
 (so a torchvision checkpoint given with ``pretrained=PATH`` sees what it was trained on),
 MobileNetV3-Small's pooled 576 features. What the frame passes on (``image_input``):
 
-- ``keypoints`` (default): the pose head's 40 predicted pose targets of stage 1 (17
-  keypoints and three cue offsets, standardised: :func:`pose_targets`), a bottleneck that
-  carries the body's posture and which way it faces, but hardly who the person is.
-- ``features``: a learnt linear projection of the 576 features to ``image_features`` values
-  with ReLU. Measured on the default world, this overfits: the train loss keeps falling
-  while the val loss rises from epoch ~25, because clothing and build identify the few
-  hundred training pedestrians, and the network memorises each one's future instead of
-  reading the pose. Its modes end up worse than DiPA's.
+- ``features`` (default): a learnt linear projection of the 576 features to
+  ``image_features`` values with ReLU.
+- ``keypoints``: the pose head's 40 predicted pose targets of stage 1 (17 keypoints and
+  three cue offsets, standardised: :func:`pose_targets`), a bottleneck that carries the
+  body's posture and which way it faces, but hardly who the person is.
+
+Which is better was measured on the default world against ``dipa`` (perf/RESULTS.md,
+"app_net variants"): with ``features`` every ``initiation`` target of issue 8 is met and
+``full`` loses a little NLL; the keypoint bottleneck, with or without cross-fitting, keeps
+``full`` closer to DiPA but its NLL gain on ``initiation`` at 3 s is not clear of zero.
 
 Then temporal convolutions across the frames (with the viewing geometry by default),
 concatenation with DiPA's trajectory encoding, DiPA's decoder and DiPA's loss: see
@@ -45,8 +47,9 @@ Training has up to four stages, in one ``fit``, each resumable from its own subf
    features at zero, so the network starts as that DiPA
    (:func:`predictors.appearance.warm_start`). Measured without it on the default world:
    the appearance branch overfits the few hundred training pedestrians (train loss falling
-   while val loss rises from epoch ~25) before the trajectory part has converged, and
-   early stopping returns a network whose modes are worse than DiPA's on every set.
+   while val loss rises from epoch ~25: clothing and build identify the few hundred
+   training pedestrians) before the trajectory part has converged, and early stopping
+   returns a network whose modes are worse than DiPA's on every set.
 3. **Appearance network on the frozen CNN** (DiPA's ``epochs`` and ``patience``): every
    distinct train and val crop is encoded once by the frozen CNN (eval mode); the temporal
    convolutions and DiPA (and the projection, with ``image_input=features``) train on
@@ -127,8 +130,8 @@ APP_NET_DEFAULTS: dict[str, Any] = {}
 class AppNetOptions(AppearanceOptions):
     """``image_crop``: centre fraction of each crop the CNN sees; ``image_size``: side it is
     resized to (pixels); ``image_input``: what the temporal convolutions get per frame,
-    ``keypoints`` (the pose head's 40 standardised pose targets, the default; needs
-    ``pose_epochs`` ≥ 1) or ``features`` (a learnt projection of the CNN's 576 features);
+    ``features`` (a learnt projection of the CNN's 576 features, the default) or
+    ``keypoints`` (the pose head's 40 standardised pose targets; needs ``pose_epochs`` ≥ 1);
     ``image_features``: per-frame encoding after that projection; ``pose_epochs``: epochs
     of pose pretraining of the CNN (0: none; see the module docstring); ``pose_folds``:
     cross-fitting of the pose stage with ``image_input=keypoints`` (1: none; with
@@ -143,7 +146,7 @@ class AppNetOptions(AppearanceOptions):
 
     image_crop: float = 0.6
     image_size: int = 40
-    image_input: str = "keypoints"
+    image_input: str = "features"
     image_features: int = 32
     pose_epochs: int = 3
     pose_folds: int = 2
@@ -161,7 +164,7 @@ class CropEncoder(nn.Module):
     per-frame features (the remaining inputs are passed through)."""
 
     def __init__(self, image_crop: float, image_size: int, features: int,
-                 pretrained: str | None, image_input: str = "keypoints") -> None:
+                 pretrained: str | None, image_input: str = "features") -> None:
         super().__init__()
         self.cnn = MobileNetV3Small(num_classes=None)
         if pretrained:

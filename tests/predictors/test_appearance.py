@@ -152,7 +152,8 @@ def test_app_net_finds_the_cue_in_the_crops(cue: Dataset, dipa_error) -> None:
 def test_the_pose_stage_is_frozen_under_the_trajectory_network(cue: Dataset) -> None:
     """Stage 2 trains on the frozen pose estimator: however long it runs, the CNN and the
     pose head are what stage 1 made them, and the frames pass on the 40 pose targets."""
-    options = {"threads": 1, "pose_epochs": 1, "image_size": 16, "batch_size": 64}
+    options = {"threads": 1, "pose_epochs": 1, "image_size": 16, "batch_size": 64,
+               "image_input": "keypoints"}
     short = _fitted(AppNet(**options, epochs=1), cue, rows=128)
     long = _fitted(AppNet(**options, epochs=3), cue, rows=128)
     encoders = short.network.frame_encoder, long.network.frame_encoder
@@ -251,7 +252,7 @@ def test_options_are_checked() -> None:
     assert AppNet(image_input="features", pose_epochs=0).inputs == \
         frozenset({"positions", "crops", "views"})
     with pytest.raises(ConfigError, match="image_input=keypoints .* needs pose_epochs"):
-        AppNet(pose_epochs=0)
+        AppNet(image_input="keypoints", pose_epochs=0)
     with pytest.raises(ConfigError, match="image_input='pixels' must be one of"):
         AppNet(image_input="pixels")
 
@@ -318,11 +319,9 @@ def test_an_interrupted_app_net_training_resumes_to_the_same_weights(
     reference = AppNet(**options)
     reference.fit(train, cue.split("val"), seed=0, progress=False)
     original = app_net_module.train_model
-    calls = {"n": 0}
 
     def interrupted(*args, **kwargs):
-        calls["n"] += 1
-        if calls["n"] == 5:  # end to end (after 2 pose folds, trajectory, frozen), epoch 2
+        if kwargs["key"]["stage"] == "finetune":  # end to end, after its epoch 2
             kwargs["on_epoch_end"] = functools.partial(_kill_after, 1)
         return original(*args, **kwargs)
 
