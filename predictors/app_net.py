@@ -401,8 +401,9 @@ class AppNet(AppearancePredictor):
         training pedestrians with the keypoint bottleneck. Returns the distinct train
         crop rows and, per row, the fold whose estimator did not see it (its index into the
         returned estimators; estimator 0 is the network's own)."""
-        rows, targets = pose_targets(*crop_keypoints(train))
-        val_rows, val_targets = pose_targets(*crop_keypoints(val))
+        rows, points = crop_keypoints(train)
+        val_rows, val_points = crop_keypoints(val)
+        targets, val_targets = pose_targets(points), pose_targets(val_points)
         val_rows, val_targets = val_rows[:_POSE_VAL_CROPS], val_targets[:_POSE_VAL_CROPS]
         mean, std = standardisation(targets)
         targets, val_targets = (standardise(t, mean, std) for t in (targets, val_targets))
@@ -552,7 +553,7 @@ def track_folds(crop_index: NDArrayI64, rows: NDArrayI64, folds: int) -> NDArray
     return (component % folds).astype(np.int64)
 
 
-def pose_targets(rows: NDArrayI64, points: np.ndarray) -> tuple[NDArrayI64, np.ndarray]:
+def pose_targets(points: np.ndarray) -> np.ndarray:
     """(U, 40, 2) pose targets of (U, 17, 3) keypoints: value and weight (1 where seen).
 
     The 17 joints' x − 0.5 and y − 0.5, then three offsets that carry the cues with a small
@@ -568,7 +569,7 @@ def pose_targets(rows: NDArrayI64, points: np.ndarray) -> tuple[NDArrayI64, np.n
     parts = [offset([0], [3, 4]), offset([15, 16], [11, 12]), offset([5, 6], [11, 12])]
     values = np.concatenate([xy.reshape(len(xy), -1), *(v for v, _ in parts)], axis=1)
     weights = np.concatenate([np.repeat(seen, 2, axis=1), *(w for _, w in parts)], axis=1)
-    return rows, np.stack([values, weights.astype(values.dtype)], axis=-1).astype(np.float32)
+    return np.stack([values, weights.astype(values.dtype)], axis=-1).astype(np.float32)
 
 
 def standardisation(targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

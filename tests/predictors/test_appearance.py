@@ -193,7 +193,7 @@ def test_pose_targets_are_the_joints_and_cue_offsets_standardised() -> None:
     rng = np.random.default_rng(5)
     points = np.concatenate([rng.random((50, 17, 2)), np.ones((50, 17, 1))], -1)
     points[0, 3, 2] = 0.0  # an unseen ear: that joint and the facing offset are unweighted
-    rows, targets = pose_targets(np.arange(50), points.astype(np.float32))
+    targets = pose_targets(points.astype(np.float32))
     assert targets.shape == (50, 40, 2)
     np.testing.assert_allclose(targets[1, :34, 0], (points[1, :, :2] - 0.5).ravel(), atol=1e-6)
     facing = points[1, 0, :2] - points[1, [3, 4], :2].mean(0)

@@ -234,11 +234,18 @@ def toe_pixels(view: View, world_toes: NDArrayF64) -> NDArrayF64:
     """(2, 3) world toe points -> (2, 3) pixel x, y and camera depth (pixels (0, 0) behind
     the near plane)."""
     camera = view.to_camera(world_toes)
-    z = camera[:, 2]
-    front = z >= NEAR_M
-    pixels = view.project(np.where(front[:, None], camera, [0.0, 0.0, 1.0]))
+    pixels, _ = _project_in_front(view, camera)
+    return np.concatenate([pixels, camera[:, 2:3]], axis=1)
+
+
+def _project_in_front(view: View, camera_points: NDArrayF64
+                      ) -> tuple[NDArrayF64, NDArray[np.bool_]]:
+    """(..., 3) camera-frame points -> (..., 2) pixels, (0, 0) for points behind the near
+    plane, and the in-front mask."""
+    front = camera_points[..., 2] >= NEAR_M
+    pixels = view.project(np.where(front[..., None], camera_points, [0.0, 0.0, 1.0]))
     pixels[~front] = 0.0
-    return np.concatenate([pixels, z[:, None]], axis=1)
+    return pixels, front
 
 
 def figures_in_view(
@@ -248,11 +255,8 @@ def figures_in_view(
     pedestrians within ``range_m`` with a joint inside the image, far to near. A joint is
     visible when in front of the camera and inside the image (occlusion is not modelled);
     joints behind the near plane get pixel (0, 0)."""
-    z = camera_joints[..., 2]
-    front = z >= NEAR_M
     distance = np.linalg.norm(camera_joints.mean(axis=1), axis=-1)
-    pixels = view.project(np.where(front[..., None], camera_joints, [0.0, 0.0, 1.0]))
-    pixels[~front] = 0.0
+    pixels, front = _project_in_front(view, camera_joints)
     inside = (front & (pixels[..., 0] >= 0) & (pixels[..., 0] <= width - 1)
               & (pixels[..., 1] >= 0) & (pixels[..., 1] <= height - 1))
     shown = np.flatnonzero((distance <= range_m) & inside.any(axis=1))
