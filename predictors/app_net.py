@@ -577,9 +577,9 @@ def standardisation(targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     Standardising matters: in crop units the swinging legs dominate a plain squared error
     (the nose's offset from the ears spreads by ~0.02 of the crop), and a CNN trained on it
-    from scratch learns the mean pose only (measured on the default world: validation R²
-    below 0 in crop units, 0.33 and 81 % of profile heads' facing right after two epochs on
-    15,000 crops standardised)."""
+    from scratch learns the mean pose only (``perf/probe_pose_targets.py`` on the default
+    world, two epochs on 15,000 crops: pose-head R² on val −1.12 and a probe's facing
+    accuracy on profile heads 59 % in crop units; 0.36 and 80 % standardised)."""
     values, weights = targets[..., 0], targets[..., 1]
     count = np.maximum(weights.sum(0), 1.0)
     mean = (values * weights).sum(0) / count
