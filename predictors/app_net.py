@@ -567,7 +567,7 @@ def pose_targets(points: np.ndarray) -> np.ndarray:
                 np.repeat(seen[:, a + b].all(1, keepdims=True), 2, axis=1))
 
     parts = [offset([0], [3, 4]), offset([15, 16], [11, 12]), offset([5, 6], [11, 12])]
-    values = np.concatenate([xy.reshape(len(xy), -1), *(v for v, _ in parts)], axis=1)
+    values = np.concatenate([xy.reshape(len(xy), 17 * 2), *(v for v, _ in parts)], axis=1)
     weights = np.concatenate([np.repeat(seen, 2, axis=1), *(w for _, w in parts)], axis=1)
     return np.stack([values, weights.astype(values.dtype)], axis=-1).astype(np.float32)
 

@@ -200,6 +200,7 @@ def test_pose_targets_are_the_joints_and_cue_offsets_standardised() -> None:
     np.testing.assert_allclose(targets[1, 34:36, 0], facing, atol=1e-6)
     assert targets[0, [6, 7, 34, 35], 1].tolist() == [0, 0, 0, 0]
     assert targets[0, [0, 1, 36, 37], 1].tolist() == [1, 1, 1, 1]
+    assert pose_targets(np.zeros((0, 17, 3), np.float32)).shape == (0, 40, 2)  # no crops
     mean, std = standardisation(targets)
     scaled = standardise(targets, mean, std)[1:, :, 0]
     np.testing.assert_allclose(scaled.mean(0), 0.0, atol=0.05)
