@@ -42,21 +42,29 @@ Training has up to four stages, in one ``fit``, each resumable from its own subf
    (measured: standardised error 0.22 on them against 0.40 on val), learns to trust them
    too much, and its forecasts are overconfident on the test split (NLL worse than
    DiPA's). The folds cost no extra steps: each estimator trains on a fold's share.
-2. **Trajectory warm start** (``warm_start``, default on): DiPA alone, trained exactly as
-   ``dipa`` is, then copied into the network with the decoder's weights on the appearance
-   features at zero, so the network starts as that DiPA
-   (:func:`predictors.appearance.warm_start`). Measured without it on the default world:
+2. **Trajectory warm start** (``warm_start``, default on): the ``dipa`` predictor itself,
+   fitted with the same options, seed and data (so its network is bit for bit the one
+   ``pedbench run --predictor dipa`` trains, and ``app_net − dipa`` measures the appearance
+   branch rather than the spread between two DiPA trainings), then copied into the network
+   with the decoder's weights on the appearance features at zero, so the network starts as
+   that DiPA (:func:`predictors.appearance.warm_start`). Measured without it on the default world:
    the appearance branch overfits the few hundred training pedestrians (train loss falling
    while val loss rises from epoch ~25: clothing and build identify the few hundred
    training pedestrians) before the trajectory part has converged, and early stopping
    returns a network whose modes are worse than DiPA's on every set.
 3. **Appearance network on the frozen CNN** (DiPA's ``epochs`` and ``patience``): every
    distinct train and val crop is encoded once by the frozen CNN (eval mode); the temporal
-   convolutions and DiPA (and the projection, with ``image_input=features``) train on
-   those cached encodings with DiPA's loss, as cheap per epoch as ``app_pose``; after a
-   warm start the DiPA part learns at ``trajectory_lr_scale`` of the rate, the likelihood
-   term is at full weight from the first epoch, and the warm-started weights are kept
-   unless an epoch beats them on val. The CNN and the pose head stay as stage 1 left them.
+   convolutions (and the projection, with ``image_input=features``) train on those cached
+   encodings with DiPA's loss, as cheap per epoch as ``app_pose``. After a warm start the
+   DiPA part learns at ``trajectory_lr_scale`` of the rate, by default 0: DiPA stays as
+   ``dipa`` trained it and only the decoder's weights on the appearance features learn, so
+   the appearance branch can add to DiPA's forecast but not unlearn it; everything learns
+   at ``appearance_lr_scale`` (0.5) of ``learning_rate``, the likelihood term is at full
+   weight from the first epoch, and the warm-started weights are kept unless an epoch
+   beats them on val. The CNN and the pose head stay as stage 1 left them. Measured on the
+   default world (perf/RESULTS.md, "app_net variants"): with the DiPA part learning at 0.1
+   of the rate, stage 3 reshaped DiPA's short-horizon mixture and its NLL on the full test
+   set at 1 s was worse than ``dipa``'s by about twice ``dipa``'s own interval.
 4. **End-to-end fine-tuning** (``finetune_epochs``, default 0): everything, CNN and pose
    head included, with DiPA's loss, the DiPA part at a further ``finetune_lr_scale`` of the
    learning rate; the paper's App-net trains its CNN against the mode loss, and this stage
@@ -81,7 +89,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Iterator
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -101,7 +109,7 @@ from predictors.appearance import (
     warm_start,
 )
 from predictors.checkpoints import TimeGrid
-from predictors.dipa import AgentFrames, ConfigError, DiPANetwork, MixtureObjective
+from predictors.dipa import AgentFrames, ConfigError, DiPA, MixtureObjective
 from predictors.mobilenet import (
     FEATURES,
     IMAGENET_MEAN,
@@ -138,7 +146,10 @@ class AppNetOptions(AppearanceOptions):
     ``features`` one CNN is always used, as the folds' features would not be comparable);
     ``pose_batch_size``: crops per pose batch; ``warm_start``: train DiPA alone first and
     start the network from it; ``trajectory_lr_scale``: the DiPA part's learning rate after
-    the warm start, as a fraction of the rest's; ``finetune_epochs``: epochs of end-to-end
+    the warm start, as a fraction of the rest's (0, the default: DiPA stays frozen but for
+    the decoder's weights on the appearance features); ``appearance_lr_scale``: stage 3's
+    learning rate after the warm start, as a fraction of ``learning_rate``;
+    ``finetune_epochs``: epochs of end-to-end
     training after the frozen-CNN stage; ``finetune_lr_scale``: the DiPA part's learning
     rate while fine-tuning, as a further fraction; ``windows_per_group``: consecutive
     instances kept together in a fine-tuning batch; ``pretrained``: a local torchvision
@@ -152,7 +163,8 @@ class AppNetOptions(AppearanceOptions):
     pose_folds: int = 2
     pose_batch_size: int = 128
     warm_start: bool = True
-    trajectory_lr_scale: float = 0.1
+    trajectory_lr_scale: float = 0.0
+    appearance_lr_scale: float = 0.5
     finetune_epochs: int = 0
     finetune_lr_scale: float = 0.1
     windows_per_group: int = 16
@@ -295,10 +307,13 @@ class AppNet(AppearancePredictor):
                  **options: Any) -> None:
         super().__init__(device=device, threads=threads or os.cpu_count() or 1,
                          **{**APP_NET_DEFAULTS, **options})
-        for name in ("image_crop", "finetune_lr_scale", "trajectory_lr_scale"):
+        for name in ("image_crop", "finetune_lr_scale", "appearance_lr_scale"):
             if not 0.0 < getattr(self.options, name) <= 1.0:
                 raise ConfigError(f"predictor {self.name!r}: option {name}="
                                   f"{getattr(self.options, name)!r} must be in (0, 1]")
+        if not 0.0 <= self.options.trajectory_lr_scale <= 1.0:
+            raise ConfigError(f"predictor {self.name!r}: option trajectory_lr_scale="
+                              f"{self.options.trajectory_lr_scale!r} must be in [0, 1]")
         if self.options.image_input not in IMAGE_INPUTS:
             raise ConfigError(f"predictor {self.name!r}: option image_input="
                               f"{self.options.image_input!r} must be one of "
@@ -366,8 +381,7 @@ class AppNet(AppearancePredictor):
                                                  progress, summaries)
             if self.options.warm_start:
                 summaries["trajectory"] = self._train_trajectory(
-                    network, grid, train_batches, val_batches, seed, key,
-                    stage("trajectory"), progress)
+                    network, train, val, seed, stage("trajectory"), progress)
                 network.dipa_lr_scale = self.options.trajectory_lr_scale
             summaries["frozen"] = self._train_frozen(network, train_batches, val_batches,
                                                      seed, key, stage("frozen"), progress,
@@ -435,23 +449,17 @@ class AppNet(AppearancePredictor):
             estimators.append(own)
         return rows, fold, estimators
 
-    def _train_trajectory(self, network: AppearanceNetwork, grid: TimeGrid,
-                          train: GroupedCropBatches, val: GroupedCropBatches, seed: int,
-                          key: dict[str, Any], workdir: Path | None, progress: bool) -> Any:
-        """Stage 2, the warm start: DiPA alone, trained as ``dipa`` trains, then copied into
-        the network (:func:`predictors.appearance.warm_start`)."""
-        trajectory = DiPANetwork(self.settings, grid).to(self.device)
-
-        def motion_only(batches: GroupedCropBatches, shuffle: bool) -> TensorBatches:
-            return TensorBatches(batches.tensors[0], batches.tensors[-1], shuffle=shuffle,
-                                 batch_size=self.settings.batch_size if shuffle else 4096)
-
-        summary = train_model(trajectory, self.objective(), motion_only(train, True),
-                              motion_only(val, False), self.settings.train_options(),
-                              seed=seed, key={**key, "stage": "trajectory"}, workdir=workdir,
-                              progress=progress, desc=f"train {self.name} (trajectory)")
-        warm_start(network, trajectory)
-        return summary
+    def _train_trajectory(self, network: AppearanceNetwork, train: TrainingSplit,
+                          val: TrainingSplit, seed: int, workdir: Path | None,
+                          progress: bool) -> Any:
+        """Stage 2, the warm start: the ``dipa`` predictor itself, fitted with the same
+        options, seed and data (one thread, as ``dipa`` trains by default), so the network
+        starts from the very DiPA that ``pedbench run --predictor dipa`` gives; then copied
+        in (:func:`predictors.appearance.warm_start`)."""
+        dipa = DiPA(device=str(self.device), **asdict(self.settings))
+        dipa.fit(train, val, seed=seed, progress=progress, workdir=workdir)
+        warm_start(network, dipa.network)
+        return dipa.summary
 
     def _train_frozen(self, network: AppearanceNetwork, train: GroupedCropBatches,
                       val: GroupedCropBatches, seed: int, key: dict[str, Any],
@@ -497,13 +505,16 @@ class AppNet(AppearancePredictor):
             return TensorBatches(motion, index, *rest, batch_size=self.settings.batch_size
                                  if shuffle else 4096, shuffle=shuffle)
 
-        objective = self.objective()
+        objective, options = self.objective(), self.settings.train_options()
         if self.options.warm_start:
             # The warm start already ramped the likelihood term up; keep it at full weight,
-            # and keep the warm-started weights unless an epoch beats them on val.
+            # keep the warm-started weights unless an epoch beats them on val, and learn
+            # from the trained DiPA gently.
             objective = MixtureObjective(replace(self.settings.schedule(), nll_ramp_epochs=0))
+            options = replace(options, learning_rate=options.learning_rate
+                              * self.options.appearance_lr_scale)
         return train_model(model, objective, cached(train, True), cached(val, False),
-                           self.settings.train_options(), seed=seed,
+                           options, seed=seed,
                            key={**key, "stage": "frozen"}, workdir=workdir,
                            progress=progress, desc=f"train {self.name}",
                            keep_start=self.options.warm_start)

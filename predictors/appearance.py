@@ -153,15 +153,31 @@ class AppearanceNetwork(nn.Module):
         self.dipa = DiPANetwork(dipa, grid, extra_features=options.appearance_features)
         #: Learning-rate scale of the DiPA part while training (see :meth:`optimizer_groups`).
         self.dipa_lr_scale = 1.0
+        self.dipa.decoder.trunk[0].weight.register_hook(self._hold_trajectory_columns)
 
     def optimizer_groups(self) -> list[dict]:
         """Parameter groups for the optimiser: the DiPA part at ``dipa_lr_scale`` of the
-        learning rate, the appearance branch (and any frame encoder) at the full rate."""
+        learning rate, the appearance branch (and any frame encoder) at the full rate.
+
+        At ``dipa_lr_scale`` 0 DiPA is frozen but for the decoder's weights on the
+        appearance features (the columns :func:`warm_start` leaves at zero), which learn
+        with the appearance branch: they share one tensor with the decoder's weights on
+        the trajectory features, whose gradient is then held at zero, so Adam's step on
+        them is exactly zero too."""
         dipa = list(self.dipa.parameters())
         own = {id(p) for p in dipa}
         rest = [p for p in self.parameters() if id(p) not in own]
+        if self.dipa_lr_scale == 0.0:
+            return [{"params": [*rest, self.dipa.decoder.trunk[0].weight], "lr_scale": 1.0}]
         return [{"params": dipa, "lr_scale": self.dipa_lr_scale},
                 {"params": rest, "lr_scale": 1.0}]
+
+    def _hold_trajectory_columns(self, grad: Tensor) -> Tensor:
+        if self.dipa_lr_scale != 0.0:
+            return grad
+        held = grad.clone()
+        held[:, : self.dipa.encoder.out_features] = 0.0
+        return held
 
     def forward(self, motion: Tensor, *appearance: Tensor) -> MixtureOutput:
         """Mixture in the agent frame from (B, H, 4) motion features and the appearance

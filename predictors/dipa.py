@@ -310,6 +310,7 @@ class DiPA(CheckpointedModel):
         self.network: DiPANetwork | None = None
         self.grid: TimeGrid | None = None
         self.training: dict[str, Any] = {}
+        self.summary: Any = None
 
     # --- training -------------------------------------------------------------------------
     def fit(self, train: TrainingSplit, val: TrainingSplit, *, seed: int = 0,
@@ -332,6 +333,8 @@ class DiPA(CheckpointedModel):
                 progress=progress, desc=f"train {self.name}",
             )
         self.network, self.grid = network.eval(), grid
+        #: How the last :meth:`fit` went (a :class:`predictors.training.TrainingSummary`).
+        self.summary = summary
         self.training = {"seed": seed, "epochs_run": summary.epochs_run,
                          "best_epoch": summary.best_epoch + 1,
                          "best_val_loss": summary.best_value}

@@ -314,7 +314,9 @@ class _Run:
             if not torch.isfinite(loss):
                 self._diverged(f"the loss is {loss.item()} at epoch {epoch + 1}, "
                                f"batch {index + 1}")
-            self.optimizer.zero_grad(set_to_none=True)
+            # The model's, not the optimiser's: a frozen part's gradients must not pile up
+            # (they count in the clipping norm).
+            self.model.zero_grad(set_to_none=True)
             loss.backward()
             norm = nn.utils.clip_grad_norm_(self.model.parameters(), self.options.grad_clip_norm)
             if not torch.isfinite(norm):

@@ -187,6 +187,43 @@ def test_a_warm_started_network_forecasts_what_its_dipa_does(cue: Dataset) -> No
     torch.testing.assert_close(ours.logits, theirs.logits)
 
 
+def test_app_net_starts_from_the_dipa_that_the_dipa_predictor_trains(
+    cue: Dataset, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Stage 2 is ``dipa`` itself: with the same options, seed and data its network is
+    bit for bit the one ``DiPA().fit`` gives, so app_net − dipa measures the appearance
+    branch, not two DiPA trainings."""
+    dipa_options = {"epochs": 3, "batch_size": 64, "modes": 2}
+    train = cue.split("train").subset(np.arange(256))
+    started_from = {}
+    original = app_net_module.warm_start
+
+    def recording(network, trajectory):
+        started_from.update({k: v.clone() for k, v in trajectory.state_dict().items()})
+        return original(network, trajectory)
+
+    monkeypatch.setattr(app_net_module, "warm_start", recording)
+    seeing = AppNet(threads=2, pose_epochs=1, image_size=16, **dipa_options)
+    seeing.fit(train, cue.split("val"), seed=3, progress=False)
+    dipa = DiPA(**dipa_options)
+    dipa.fit(train, cue.split("val"), seed=3, progress=False)
+    theirs = dipa.network.state_dict()
+    assert started_from.keys() == theirs.keys()
+    for key, value in theirs.items():
+        torch.testing.assert_close(started_from[key], value, rtol=0, atol=0)
+    # trajectory_lr_scale=0 (the default): stage 3 moves only the decoder's weights on the
+    # appearance features; every other DiPA weight is still the dipa predictor's.
+    assert seeing.training["stages"]["frozen"]["best_epoch"] >= 1, "stage 3 kept no epoch"
+    ours = seeing.network.dipa.state_dict()
+    trajectory_columns = dipa.network.encoder.out_features
+    for key, value in theirs.items():
+        if key == "decoder.trunk.0.weight":
+            torch.testing.assert_close(ours[key][:, :trajectory_columns], value, rtol=0, atol=0)
+            assert ours[key][:, trajectory_columns:].abs().max() > 0
+        else:
+            torch.testing.assert_close(ours[key], value, rtol=0, atol=0)
+
+
 def test_pose_targets_are_the_joints_and_cue_offsets_standardised() -> None:
     from predictors.app_net import pose_targets, standardisation, standardise
 
@@ -247,6 +284,8 @@ def test_options_are_checked() -> None:
         AppPose(views="maybe")
     with pytest.raises(ConfigError, match="image_crop=1.5 must be in"):
         AppNet(image_crop=1.5)
+    with pytest.raises(ConfigError, match=r"trajectory_lr_scale=-0.1 must be in \[0, 1\]"):
+        AppNet(trajectory_lr_scale=-0.1)
     assert AppPose(views="false").inputs == frozenset({"positions", "keypoints"})
     # keypoints for the pose pretraining, unless it is turned off
     assert AppNet().inputs == frozenset({"positions", "crops", "views", "keypoints"})
