@@ -14,10 +14,11 @@ MobileNetV3-Small's pooled 576 features. What the frame passes on (``image_input
   three cue offsets, standardised: :func:`pose_targets`), a bottleneck that carries the
   body's posture and which way it faces, but hardly who the person is.
 
-Which is better was measured on the default world against ``dipa`` (perf/RESULTS.md,
-"app_net variants"): with ``features`` every ``initiation`` target of issue 8 is met and
-``full`` loses a little NLL; the keypoint bottleneck, with or without cross-fitting, keeps
-``full`` closer to DiPA but its NLL gain on ``initiation`` at 3 s is not clear of zero.
+Which is better was measured on the default world against ``dipa`` with the stage 3 of
+the version before, in which DiPA kept learning (perf/RESULTS.md, "app_net variants"):
+``features`` gained more on ``initiation``; the keypoint bottleneck, with or without
+cross-fitting, kept ``full`` closer to DiPA but its NLL gain on ``initiation`` at 3 s was
+not clear of zero.
 
 Then temporal convolutions across the frames (with the viewing geometry by default),
 concatenation with DiPA's trajectory encoding, DiPA's decoder and DiPA's loss: see
