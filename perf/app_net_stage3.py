@@ -34,9 +34,10 @@ import predictors.app_net as app_net  # noqa: E402
 import predictors.dipa as dipa_module  # noqa: E402
 from benchmark import metrics, runner  # noqa: E402
 from benchmark.data.format import open_dataset  # noqa: E402
+from benchmark.protocol import PredictorError  # noqa: E402
+from benchmark.results import horizon_key  # noqa: E402
 from predictors.training import TrainingSummary  # noqa: E402
 
-SETS = ("full", "initiation", "motion_changes")
 METRICS = ("predRMS", "NLL", "minADE", "minFDE")
 _LOADED = TrainingSummary(epochs_run=0, best_epoch=-1, best_value=0.0, stopped_early=True,
                           resumed_from_epoch=0)
@@ -79,14 +80,23 @@ def main() -> None:
     options = dict(o.split("=", 1) for o in args.options)
     _patch(args.donor, args.dipa)
     dataset = open_dataset(args.dataset)
-    predictor = app_net.AppNet(**options)
+    try:
+        predictor = app_net.AppNet(**options)
+    except PredictorError as exc:
+        raise SystemExit(f"app_net_stage3: {exc}") from None
     predictor.fit(dataset.split("train"), dataset.split("val"), seed=0, progress=False)
     scores = runner.score(dataset, predictor, "app_net", progress=False)
     record = np.load(args.record)
     ids = dataset.split("test").instance_ids
-    for subset in SETS:
+    for subset in dataset.evaluation_sets:
+        if f"{subset}/instance_id" not in record.files:
+            print(f"{args.label} {subset:15s} not in {args.record}", flush=True)
+            continue
         wanted = record[f"{subset}/instance_id"]
-        rows = np.searchsorted(ids, wanted)
+        if len(wanted) == 0:
+            print(f"{args.label} {subset:15s} empty (n = 0)", flush=True)
+            continue
+        rows = np.minimum(np.searchsorted(ids, wanted), len(ids) - 1)
         if not np.array_equal(ids[rows], wanted):
             raise SystemExit(f"{args.record}: its {subset} instances are not the dataset's")
         cells = []
@@ -94,7 +104,7 @@ def main() -> None:
             values = []
             for horizon, step in zip(dataset.horizons_s, dataset.horizon_steps, strict=True):
                 ours = scores.values[metric][step][rows]
-                theirs = record[f"{subset}/{metric}/{horizon:.1f}"]
+                theirs = record[f"{subset}/{metric}/{horizon_key(horizon)}"]
                 diff, low, high = metrics.paired_bootstrap(metric, ours, theirs, resamples=300)
                 values.append(f"{diff:+.3f}{'*' if high < 0 else '!' if low > 0 else ' '}")
             cells.append(f"{metric} " + " ".join(values))

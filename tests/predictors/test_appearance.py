@@ -286,6 +286,8 @@ def test_options_are_checked() -> None:
         AppNet(image_crop=1.5)
     with pytest.raises(ConfigError, match=r"trajectory_lr_scale=-0.1 must be in \[0, 1\]"):
         AppNet(trajectory_lr_scale=-0.1)
+    with pytest.raises(ConfigError, match=r"appearance_lr_scale=0.0 must be in \(0, 1\]"):
+        AppNet(appearance_lr_scale=0)
     assert AppPose(views="false").inputs == frozenset({"positions", "keypoints"})
     # keypoints for the pose pretraining, unless it is turned off
     assert AppNet().inputs == frozenset({"positions", "crops", "views", "keypoints"})
