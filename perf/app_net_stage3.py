@@ -16,6 +16,15 @@ evaluation set, metric and horizon against the per-instance values of that dipa'
 
 ``key=value`` are app_net options (``trajectory_lr_scale=0.1``, ``appearance_lr_scale=1``).
 Research tool: it replaces two stages of ``AppNet.fit`` by loading, nothing else.
+
+``--dataroot`` (the synthetic dataroot the dataset was built from) adds the same rows on the
+**val** split, app_net − that dipa, for ``val_full`` and ``val_initiation`` (the val
+instances whose t0 lies in a cue window, found from the dataroot's behaviour table exactly
+as the builder finds the test split's ``initiation`` set). Settings are chosen on those
+rows, never on the test split's; the test rows then say whether the choice holds.
+``--seed`` is the training seed of stage 3 (the donor and the dipa checkpoint keep theirs).
+``--train-donor`` trains a pose stage that the ``--donor`` folder lacks into it (as
+``AppNet.fit`` would with the options given, e.g. ``pose_epochs=6``), so later runs reuse it.
 """
 
 from __future__ import annotations
@@ -24,6 +33,7 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import torch
@@ -34,6 +44,8 @@ import predictors.app_net as app_net  # noqa: E402
 import predictors.dipa as dipa_module  # noqa: E402
 from benchmark import metrics, runner  # noqa: E402
 from benchmark.data.format import open_dataset  # noqa: E402
+from benchmark.data.nuscenes.assemble import in_cue_window  # noqa: E402
+from benchmark.data.nuscenes.builder import _initiations  # noqa: E402
 from benchmark.protocol import PredictorError  # noqa: E402
 from benchmark.results import horizon_key  # noqa: E402
 from predictors.training import TrainingSummary  # noqa: E402
@@ -43,18 +55,31 @@ _LOADED = TrainingSummary(epochs_run=0, best_epoch=-1, best_value=0.0, stopped_e
                           resumed_from_epoch=0)
 
 
-def _patch(donor: Path, dipa: Path) -> None:
-    """Stage 1 loads the donor's pose stage; stage 2 (``DiPA.fit``) loads ``dipa``."""
+def _patch(donor: Path, dipa: Path, train_donor: bool = False) -> None:
+    """Stage 1 loads the donor's pose stage (each fold's ``poseN`` when cross-fitted); stage 2
+    (``DiPA.fit``) loads ``dipa``. With ``train_donor`` a pose stage the donor folder lacks is
+    trained (as ``AppNet.fit`` would, with the options given) and saved there."""
     train_model = app_net.train_model
 
     def stage_from_donor(model, objective, train, val, options, *, key, **kwargs):
-        if key.get("stage") != "pose":
+        stage = str(key.get("stage"))
+        if not stage.startswith("pose"):
             began = time.perf_counter()
             summary = train_model(model, objective, train, val, options, key=key, **kwargs)
             print(f"stage {key.get('stage')}: {time.perf_counter() - began:.0f} s, best "
                   f"epoch {summary.best_epoch + 1} of {summary.epochs_run}", flush=True)
             return summary
-        saved = torch.load(donor / "pose" / "resume.pt", weights_only=True)["best_state"]
+        if train_donor and not (donor / stage / "resume.pt").is_file():
+            began = time.perf_counter()
+            summary = train_model(model, objective, train, val, options, key=key,
+                                  **{**kwargs, "workdir": donor / stage})
+            print(f"stage {stage} (trained into the donor): "
+                  f"{time.perf_counter() - began:.0f} s", flush=True)
+            return summary
+        if not (donor / stage / "resume.pt").is_file():
+            raise SystemExit(f"{donor}: no {stage}/resume.pt (the donor was trained with "
+                             "other pose_folds or image_input)")
+        saved = torch.load(donor / stage / "resume.pt", weights_only=True)["best_state"]
         own = model.state_dict()
         own.update({k: v for k, v in saved.items() if own[k].shape == v.shape})
         model.load_state_dict(own)
@@ -75,16 +100,24 @@ def main() -> None:
     parser.add_argument("--dipa", required=True, type=Path)
     parser.add_argument("--record", required=True, type=Path)
     parser.add_argument("--label", default="variant")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--train-donor", action="store_true",
+                        help="train the pose stage into --donor if it is not there yet")
+    parser.add_argument("--dataroot", type=Path, default=None,
+                        help="synthetic dataroot of the dataset: adds val rows")
     parser.add_argument("options", nargs="*", help="app_net options, key=value")
     args = parser.parse_args()
     options = dict(o.split("=", 1) for o in args.options)
-    _patch(args.donor, args.dipa)
+    _patch(args.donor, args.dipa, args.train_donor)
     dataset = open_dataset(args.dataset)
     try:
         predictor = app_net.AppNet(**options)
     except PredictorError as exc:
         raise SystemExit(f"app_net_stage3: {exc}") from None
-    predictor.fit(dataset.split("train"), dataset.split("val"), seed=0, progress=False)
+    predictor.fit(dataset.split("train"), dataset.split("val"), seed=args.seed,
+                  progress=False)
+    if args.dataroot is not None:
+        _val_rows(args.label, dataset, predictor, args.dipa, args.dataroot)
     scores = runner.score(dataset, predictor, "app_net", progress=False)
     record = np.load(args.record)
     ids = dataset.split("test").instance_ids
@@ -99,16 +132,67 @@ def main() -> None:
         rows = np.minimum(np.searchsorted(ids, wanted), len(ids) - 1)
         if not np.array_equal(ids[rows], wanted):
             raise SystemExit(f"{args.record}: its {subset} instances are not the dataset's")
-        cells = []
-        for metric in METRICS:
-            values = []
-            for horizon, step in zip(dataset.horizons_s, dataset.horizon_steps, strict=True):
-                ours = scores.values[metric][step][rows]
-                theirs = record[f"{subset}/{metric}/{horizon_key(horizon)}"]
-                diff, low, high = metrics.paired_bootstrap(metric, ours, theirs, resamples=300)
-                values.append(f"{diff:+.3f}{'*' if high < 0 else '!' if low > 0 else ' '}")
-            cells.append(f"{metric} " + " ".join(values))
-        print(f"{args.label} {subset:15s} " + " | ".join(cells), flush=True)
+        theirs = {metric: [record[f"{subset}/{metric}/{horizon_key(h)}"]
+                           for h in dataset.horizons_s] for metric in METRICS}
+        ours = {metric: [scores.values[metric][step][rows] for step in dataset.horizon_steps]
+                for metric in METRICS}
+        _print_row(args.label, subset, ours, theirs)
+
+
+def _print_row(label: str, subset: str, ours: dict[str, list[np.ndarray]],
+               theirs: dict[str, list[np.ndarray]]) -> None:
+    """One line: per metric, the paired difference at each horizon with its marker."""
+    cells = []
+    for metric in METRICS:
+        values = []
+        for a, b in zip(ours[metric], theirs[metric], strict=True):
+            diff, low, high = metrics.paired_bootstrap(metric, a, b, resamples=300)
+            values.append(f"{diff:+.3f}{'*' if high < 0 else '!' if low > 0 else ' '}")
+        cells.append(f"{metric} " + " ".join(values))
+    print(f"{label} {subset:15s} " + " | ".join(cells), flush=True)
+
+
+def _split_values(dataset, split, predictor, name: str) -> dict[str, list[np.ndarray]]:
+    """Per-instance metric values of ``predictor`` over a split, per horizon."""
+    parts = [metrics.per_instance(forecast, future, dataset.horizon_steps)
+             for forecast, future, _ in runner.forecasts(split, predictor, name,
+                                                         progress=False)]
+    return {metric: [np.concatenate([p[metric][step] for p in parts])
+                     for step in dataset.horizon_steps] for metric in METRICS}
+
+
+def cue_window_rows(dataset, split_name: str, dataroot: Path) -> np.ndarray:
+    """Rows of a split whose t0 lies in [cue, onset) of a motion initiation: the builder's
+    rule (:func:`in_cue_window`), with each instance's token and t0 read from the frames
+    table row of its t0 crop."""
+    version = dataset.manifest["source"]["version"]
+    initiations = _initiations(SimpleNamespace(dataroot=Path(dataroot), version=version))
+    if initiations is None:
+        raise SystemExit(f"{dataroot}: not a synthetic dataroot (no behaviour table)")
+    split = dataset.split(split_name)
+    frames = dataset.table("frames").set_index("crop_index")
+    at_t0 = frames.loc[split.crop_index[:, -1]]
+    tokens = at_t0["instance_token"].to_numpy(object)
+    t0_us = at_t0["grid_timestamp_us"].to_numpy(np.int64)
+    return np.flatnonzero(in_cue_window(tokens, t0_us, initiations))
+
+
+def _val_rows(label: str, dataset, predictor, dipa_folder: Path, dataroot: Path) -> None:
+    """app_net − dipa on the val split and on its cue-window instances."""
+    test_rows = cue_window_rows(dataset, "test", dataroot)
+    if not np.array_equal(test_rows, dataset.evaluation_rows("initiation")):
+        raise SystemExit(f"{dataroot}: the cue-window rule does not give the dataset's own "
+                         "test initiation set; is this the dataroot it was built from?")
+    rows = cue_window_rows(dataset, "val", dataroot)
+    reference = dipa_module.DiPA()
+    reference.load(dipa_folder)
+    val = dataset.split("val")
+    ours = _split_values(dataset, val, predictor, "app_net")
+    theirs = _split_values(dataset, val, reference, "dipa")
+    _print_row(label, "val_full", ours, theirs)
+    _print_row(label, f"val_initiation (n = {len(rows)})",
+               {m: [v[rows] for v in vs] for m, vs in ours.items()},
+               {m: [v[rows] for v in vs] for m, vs in theirs.items()})
 
 
 if __name__ == "__main__":

@@ -75,8 +75,11 @@ With ``image_input=features pose_epochs=0`` stage 3 runs on a randomly initialis
 stage 4 is the only one that teaches the CNN, as the paper describes; it needs no keypoints
 in the dataset.
 
-No augmentation: a mirrored crop faces the other way in the world, so flipping would teach
-the wrong direction.
+No augmentation where the forecast is learnt (stages 3 and 4): a mirrored crop faces the
+other way in the world, so flipping would teach the wrong direction. Stage 1 may mirror
+(``pose_mirror``): a crop mirrored left to right, with its keypoints mirrored and left and
+right joints swapped (:func:`mirror_targets`), is a correct pose example, and the pose CNN
+learns the same posture from either side.
 
 Overlapping windows share crops: a stride-1 track gives consecutive windows nine crops in
 common. Every forward pass therefore encodes each *distinct* crop of the batch once and
@@ -145,7 +148,9 @@ class AppNetOptions(AppearanceOptions):
     of pose pretraining of the CNN (0: none; see the module docstring); ``pose_folds``:
     cross-fitting of the pose stage with ``image_input=keypoints`` (1: none; with
     ``features`` one CNN is always used, as the folds' features would not be comparable);
-    ``pose_batch_size``: crops per pose batch; ``warm_start``: train DiPA alone first and
+    ``pose_batch_size``: crops per pose batch; ``pose_mirror``: in stage 1, mirror a seeded
+    half of each batch's crops left to right, with their pose targets (:func:`mirror_targets`);
+    ``warm_start``: train DiPA alone first and
     start the network from it; ``trajectory_lr_scale``: the DiPA part's learning rate after
     the warm start, as a fraction of the rest's (0, the default: DiPA stays frozen but for
     the decoder's weights on the appearance features); ``appearance_lr_scale``: stage 3's
@@ -163,6 +168,7 @@ class AppNetOptions(AppearanceOptions):
     pose_epochs: int = 3
     pose_folds: int = 2
     pose_batch_size: int = 128
+    pose_mirror: bool = False
     warm_start: bool = True
     trajectory_lr_scale: float = 0.0
     appearance_lr_scale: float = 0.5
@@ -422,6 +428,8 @@ class AppNet(AppearancePredictor):
         val_rows, val_targets = val_rows[:_POSE_VAL_CROPS], val_targets[:_POSE_VAL_CROPS]
         mean, std = standardisation(targets)
         targets, val_targets = (standardise(t, mean, std) for t in (targets, val_targets))
+        mirrored = standardise(pose_targets(mirror_targets(points)), mean, std) \
+            if self.options.pose_mirror else None
         folds = self.options.pose_folds if encoder.keypoints else 1
         fold = track_folds(np.asarray(train.crop_table()[0]), rows, folds)
         crops = train.crop_table()[1]
@@ -441,7 +449,8 @@ class AppNet(AppearancePredictor):
             summaries[name] = train_model(
                 _PoseModel(own), _PoseObjective(),
                 CropRowBatches(rows[keep], targets[keep], crops, size, shuffle=True,
-                               device=self.device),
+                               device=self.device,
+                               mirrored=None if mirrored is None else mirrored[keep]),
                 CropRowBatches(val_rows, val_targets, val.crop_table()[1], _ENCODE_CHUNK,
                                shuffle=False, device=self.device),
                 options, seed=seed, key={**key, "stage": name}, workdir=stage(name),
@@ -584,6 +593,18 @@ def pose_targets(points: np.ndarray) -> np.ndarray:
     return np.stack([values, weights.astype(values.dtype)], axis=-1).astype(np.float32)
 
 
+#: COCO-17 index of each joint's mirror image (left and right swap; nose stays).
+COCO_MIRROR = (0, 2, 1, 4, 3, 6, 5, 8, 7, 10, 9, 12, 11, 14, 13, 16, 15)
+
+
+def mirror_targets(points: np.ndarray) -> np.ndarray:
+    """(U, 17, 3) keypoints of the left-right mirrored crops: x -> 1 − x, and each left joint
+    becomes the right one (a mirrored left wrist is where a right wrist is seen)."""
+    mirrored = points[:, list(COCO_MIRROR)].copy()
+    mirrored[..., 0] = np.where(mirrored[..., 2] > 0, 1.0 - mirrored[..., 0], 0.0)
+    return mirrored
+
+
 def standardisation(targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Mean and standard deviation of each pose target over the crops where it is seen.
 
@@ -608,23 +629,33 @@ def standardise(targets: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.nd
 class CropRowBatches:
     """Batches of (crops (U, S, S, 3) uint8, targets (U, C, 2)) for given crop rows,
     reshuffled per epoch from a seed; each batch's rows are read in ascending order (the
-    crop array may be a memory map)."""
+    crop array may be a memory map). With ``mirrored`` (the targets of the mirrored crops)
+    a seeded half of each shuffled batch is mirrored left to right, with those targets."""
 
     def __init__(self, rows: NDArrayI64, targets: np.ndarray, crops: np.ndarray,
-                 batch_size: int, *, shuffle: bool, device: torch.device) -> None:
+                 batch_size: int, *, shuffle: bool, device: torch.device,
+                 mirrored: np.ndarray | None = None) -> None:
         self.rows, self.targets, self.crops = rows, torch.from_numpy(targets), crops
+        self.mirrored = None if mirrored is None else torch.from_numpy(mirrored)
         self.batch_size, self.shuffle, self.device = batch_size, shuffle, device
 
     def __len__(self) -> int:
         return math.ceil(len(self.rows) / self.batch_size)
 
     def __call__(self, seed: int = 0) -> Iterator[tuple[Tensor, Tensor]]:
-        order = np.random.default_rng(seed).permutation(len(self.rows)) if self.shuffle \
-            else np.arange(len(self.rows))
+        rng = np.random.default_rng(seed)
+        order = rng.permutation(len(self.rows)) if self.shuffle else np.arange(len(self.rows))
+        flip = (rng.random(len(self.rows)) < 0.5) if self.mirrored is not None \
+            and self.shuffle else None
         for start in range(0, len(order), self.batch_size):
             picked = np.sort(order[start : start + self.batch_size])
             crops = torch.from_numpy(np.take(self.crops, self.rows[picked], axis=0))
-            yield crops.to(self.device), self.targets[picked].to(self.device)
+            targets = self.targets[picked]
+            if flip is not None:
+                turn = torch.from_numpy(flip[picked])
+                crops[turn] = crops[turn].flip(2)  # (U, S, S, 3): the width axis
+                targets[turn] = self.mirrored[picked][turn]
+            yield crops.to(self.device), targets.to(self.device)
 
 
 class _PoseModel(nn.Module):

@@ -244,6 +244,42 @@ def test_pose_targets_are_the_joints_and_cue_offsets_standardised() -> None:
     np.testing.assert_allclose(scaled.std(0), 1.0, atol=0.05)
 
 
+def test_mirrored_pose_batches_flip_crops_and_swap_left_and_right() -> None:
+    """A crop whose left half is white, with a left wrist at x = 0.2 and the right one at
+    0.7: mirrored, the white half is on the right and the left wrist is at 0.3 (where the
+    right one was seen, mirrored); unseen joints stay unseen, at zero."""
+    from predictors.app_net import COCO_MIRROR, CropRowBatches, mirror_targets
+
+    points = np.zeros((1, 17, 3), np.float32)
+    points[0, 9] = [0.2, 0.5, 1.0]   # left wrist
+    points[0, 10] = [0.7, 0.6, 1.0]  # right wrist
+    mirrored = mirror_targets(points)
+    np.testing.assert_allclose(mirrored[0, 9], [0.3, 0.6, 1.0], atol=1e-6)
+    np.testing.assert_allclose(mirrored[0, 10], [0.8, 0.5, 1.0], atol=1e-6)
+    assert not mirrored[0, [0, 1, 2], :].any()  # unseen: still zeros
+    np.testing.assert_allclose(mirror_targets(mirrored), points, atol=1e-6)  # an involution
+    assert sorted(COCO_MIRROR) == list(range(17))
+
+    crops = np.zeros((64, 4, 4, 3), np.uint8)
+    crops[:, :, :2] = 255  # the left half white
+    targets = np.zeros((64, 2, 2), np.float32)
+    flipped = np.ones((64, 2, 2), np.float32)
+    batches = CropRowBatches(np.arange(64), targets, crops, 16, shuffle=True,
+                             device=torch.device("cpu"), mirrored=flipped)
+    turned = []
+    for seed in (0, 0, 1):
+        batch_turned = []
+        for images, values in batches(seed):
+            right_white = images[:, 0, 3, 0] == 255
+            assert torch.equal(right_white, values[:, 0, 0] == 1)  # image and target agree
+            batch_turned.append(int(right_white.sum()))
+        turned.append(sum(batch_turned))
+    assert turned[0] == turned[1] and 16 < turned[0] < 48  # seeded, about half
+    plain = CropRowBatches(np.arange(64), targets, crops, 16, shuffle=False,
+                           device=torch.device("cpu"), mirrored=flipped)
+    assert all(not (values == 1).any() for _, values in plain(0))  # validation: never
+
+
 def test_cross_fitting_folds_keep_each_track_whole() -> None:
     """Three stride-1 tracks of 15 crops each: every crop of a track in one fold, tracks
     alternating; one fold is all zeros."""
