@@ -155,6 +155,8 @@ class AppNetOptions(AppearanceOptions):
     the warm start, as a fraction of the rest's (0, the default: DiPA stays frozen but for
     the decoder's weights on the appearance features); ``appearance_lr_scale``: stage 3's
     learning rate after the warm start, as a fraction of ``learning_rate``;
+    ``appearance_average``: stage 3 validates and keeps a moving average of its weights
+    with this decay per step (0, the default: the weights themselves);
     ``finetune_epochs``: epochs of end-to-end
     training after the frozen-CNN stage; ``finetune_lr_scale``: the DiPA part's learning
     rate while fine-tuning, as a further fraction; ``windows_per_group``: consecutive
@@ -172,6 +174,7 @@ class AppNetOptions(AppearanceOptions):
     warm_start: bool = True
     trajectory_lr_scale: float = 0.0
     appearance_lr_scale: float = 0.5
+    appearance_average: float = 0.0
     finetune_epochs: int = 0
     finetune_lr_scale: float = 0.1
     windows_per_group: int = 16
@@ -318,6 +321,9 @@ class AppNet(AppearancePredictor):
             if not 0.0 < getattr(self.options, name) <= 1.0:
                 raise ConfigError(f"predictor {self.name!r}: option {name}="
                                   f"{getattr(self.options, name)!r} must be in (0, 1]")
+        if not 0.0 <= self.options.appearance_average < 1.0:
+            raise ConfigError(f"predictor {self.name!r}: option appearance_average="
+                              f"{self.options.appearance_average!r} must be in [0, 1)")
         if not 0.0 <= self.options.trajectory_lr_scale <= 1.0:
             raise ConfigError(f"predictor {self.name!r}: option trajectory_lr_scale="
                               f"{self.options.trajectory_lr_scale!r} must be in [0, 1]")
@@ -527,7 +533,8 @@ class AppNet(AppearancePredictor):
                            options, seed=seed,
                            key={**key, "stage": "frozen"}, workdir=workdir,
                            progress=progress, desc=f"train {self.name}",
-                           keep_start=self.options.warm_start)
+                           keep_start=self.options.warm_start,
+                           average_decay=self.options.appearance_average)
 
 
 #: Val crops the pose stage is validated on (the first ones of the val split's distinct

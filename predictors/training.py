@@ -17,6 +17,9 @@ validation batch source and an :class:`Objective` (training loss, validation met
   epoch's weights.
 - Divergence: a non-finite loss, gradient or validation metric raises
   :class:`TrainingError`; the last resume state, written after the last good epoch, stays.
+- Weight averaging (``average_decay`` > 0, off by default): an exponential moving average of
+  the weights, updated after every step (torch's ``AveragedModel``), is what is validated,
+  kept as the best state and returned; the raw weights go on training.
 """
 
 from __future__ import annotations
@@ -196,6 +199,7 @@ def train_model(
     desc: str = "train",
     on_epoch_end: Callable[[int, Mapping[str, float]], None] | None = None,
     keep_start: bool = False,
+    average_decay: float = 0.0,
 ) -> TrainingSummary:
     """Train ``model`` in place and leave it with the best validation epoch's weights.
 
@@ -215,8 +219,12 @@ def train_model(
         keep_start: validate the starting weights first and keep them unless an epoch
             beats them (a warm-started model then never ends worse on ``val`` than it
             began; ``best_epoch`` is -1 when it stays).
+        average_decay: decay per step of the moving average of the weights that is
+            validated and returned (0: none, the weights themselves).
     """
-    run = _Run(model, objective, options, seed, key, workdir, progress)
+    if not 0.0 <= average_decay < 1.0:
+        raise ValueError(f"average_decay must be in [0, 1), not {average_decay!r}")
+    run = _Run(model, objective, options, seed, key, workdir, progress, average_decay)
     if keep_start and run.epoch == 0:
         run.validate_start(val_batches)
     start = run.epoch
@@ -245,10 +253,19 @@ class _Run:
 
     def __init__(self, model: nn.Module, objective: Objective, options: TrainOptions,
                  seed: int, key: Mapping[str, Any], workdir: Path | None,
-                 progress: bool) -> None:
+                 progress: bool, average_decay: float = 0.0) -> None:
         self.model, self.objective, self.options, self.seed = model, objective, options, seed
-        self.key = json.dumps({"run": dict(key), "seed": seed, "options": asdict(options)},
-                              sort_keys=True)
+        identity: dict[str, Any] = {"run": dict(key), "seed": seed, "options": asdict(options)}
+        if average_decay:  # absent when off, so the keys of earlier runs stay valid
+            identity["average_decay"] = average_decay
+        self.key = json.dumps(identity, sort_keys=True)
+        #: The moving average of the weights (None: off); validated and kept instead.
+        self.averaged = None
+        if average_decay:
+            from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+            self.averaged = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(
+                average_decay), use_buffers=True)
         self.workdir = workdir
         # A model may give parts of itself their own learning-rate scale (e.g. a pre-trained
         # part fine-tuned more gently): ``optimizer_groups()`` -> [{"params", "lr_scale"}].
@@ -284,16 +301,17 @@ class _Run:
         for group in self.optimizer.param_groups:
             group["lr"] = lr * group.get("lr_scale", 1.0)
         train_loss = self._train_epoch(train_batches(epoch_seed(self.seed, epoch)), epoch)
-        self.model.eval()
+        judged = self.model if self.averaged is None else self.averaged.module
+        judged.eval()
         with torch.no_grad():
-            metrics = self.objective.validate(self.model, val_batches())
+            metrics = self.objective.validate(judged, val_batches())
         value = self._monitored(metrics)
         if not all(math.isfinite(v) for v in metrics.values()):
             self._diverged(f"the validation metrics are {metrics} after epoch {epoch + 1}")
         improved = value < self.best_value - self.options.min_delta
         if improved:
             self.best_value, self.best_epoch, self.stale = value, epoch, 0
-            self.best_state = _clone(self.model.state_dict())
+            self.best_state = _clone(judged.state_dict())
         else:
             self.stale += 1
         # No wall-clock column: the log stays byte-identical between identical runs, so the
@@ -323,6 +341,8 @@ class _Run:
                 self._diverged(f"the gradient norm is {norm.item()} at epoch {epoch + 1}, "
                                f"batch {index + 1}")
             self.optimizer.step()
+            if self.averaged is not None:
+                self.averaged.update_parameters(self.model)
             total, count = total + loss.item(), count + 1
         if count == 0:
             raise TrainingError("the training split yielded no batches; it has no instances")
@@ -338,10 +358,13 @@ class _Run:
 
     # --- resume state -------------------------------------------------------------------
     def _state(self) -> dict[str, Any]:
-        return {"key": self.key, "epoch": self.epoch, "stale": self.stale,
-                "best_epoch": self.best_epoch, "best_value": self.best_value,
-                "best_state": self.best_state, "model": self.model.state_dict(),
-                "optimizer": self.optimizer.state_dict(), "history": self.history}
+        state = {"key": self.key, "epoch": self.epoch, "stale": self.stale,
+                 "best_epoch": self.best_epoch, "best_value": self.best_value,
+                 "best_state": self.best_state, "model": self.model.state_dict(),
+                 "optimizer": self.optimizer.state_dict(), "history": self.history}
+        if self.averaged is not None:
+            state["averaged"] = self.averaged.state_dict()
+        return state
 
     def _save(self) -> None:
         if self.workdir is None:
@@ -365,6 +388,8 @@ class _Run:
             return
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
+        if self.averaged is not None:
+            self.averaged.load_state_dict(state["averaged"])
         self.epoch, self.stale = state["epoch"], state["stale"]
         self.best_epoch, self.best_value = state["best_epoch"], state["best_value"]
         self.best_state, self.history = state["best_state"], state["history"]

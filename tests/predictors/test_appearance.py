@@ -324,6 +324,8 @@ def test_options_are_checked() -> None:
         AppNet(trajectory_lr_scale=-0.1)
     with pytest.raises(ConfigError, match=r"appearance_lr_scale=0.0 must be in \(0, 1\]"):
         AppNet(appearance_lr_scale=0)
+    with pytest.raises(ConfigError, match=r"appearance_average=1.0 must be in \[0, 1\)"):
+        AppNet(appearance_average=1)
     assert AppPose(views="false").inputs == frozenset({"positions", "keypoints"})
     # keypoints for the pose pretraining, unless it is turned off
     assert AppNet().inputs == frozenset({"positions", "crops", "views", "keypoints"})

@@ -52,14 +52,16 @@ def _options(**changes) -> TrainOptions:
 
 
 def _train(workdir: Path | None, *, seed: int = 0, epochs: int = 6, objective=None,
-           on_epoch_end=None, learning_rate: float = 0.1, patience: int = 100):
+           on_epoch_end=None, learning_rate: float = 0.1, patience: int = 100,
+           average_decay: float = 0.0):
     with seeded(seed, threads=1):
         model = nn.Linear(3, 1, bias=False)
         train = TensorBatches(*_data(256, 1), batch_size=32, shuffle=True)
         val = TensorBatches(*_data(64, 2), batch_size=64, shuffle=False)
         options = _options(epochs=epochs, learning_rate=learning_rate, patience=patience)
         summary = train_model(model, objective or Regression(), train, val, options, seed=seed,
-                              key={"toy": 1}, workdir=workdir, on_epoch_end=on_epoch_end)
+                              key={"toy": 1}, workdir=workdir, on_epoch_end=on_epoch_end,
+                              average_decay=average_decay)
     return model, summary
 
 
@@ -108,6 +110,36 @@ def test_resume_after_an_interruption_gives_identical_weights(tmp_path: Path) ->
     # A finished run resumes to the same result without training again.
     again, summary = _train(tmp_path, epochs=7)
     assert summary.resumed_from_epoch == 7 and torch.equal(again.weight, reference.weight)
+
+
+def test_the_weight_average_is_validated_kept_and_resumed(tmp_path: Path) -> None:
+    """With average_decay the loop returns the moving average of the weights after each
+    step (recomputed here from the raw weights), not the raw weights; an interrupted run
+    resumes to the same average; and a run without it is untouched."""
+    decay, steps = 0.9, []
+
+    class Recording(Regression):
+        def loss(self, model, batch, epoch):
+            steps.append(model.weight.detach().clone())  # weights before this step
+            return super().loss(model, batch, epoch)
+
+    averaged, _ = _train(None, epochs=1, objective=Recording(), average_decay=decay)
+    raw, _ = _train(None, epochs=1)
+    after = [*steps[1:], raw.weight.detach()]  # the weights after each step
+    expected = after[0].clone()
+    for weights in after[1:]:
+        expected = decay * expected + (1 - decay) * weights
+    torch.testing.assert_close(averaged.weight, expected)
+    assert not torch.allclose(averaged.weight, raw.weight)
+
+    reference, _ = _train(None, epochs=4, average_decay=decay)
+    with pytest.raises(_Interrupt):
+        _train(tmp_path, epochs=4, average_decay=decay, on_epoch_end=_interrupt_after(1))
+    resumed, summary = _train(tmp_path, epochs=4, average_decay=decay)
+    assert summary.resumed_from_epoch == 2
+    assert torch.equal(resumed.weight, reference.weight)
+    with pytest.raises(ValueError, match="average_decay"):
+        _train(None, average_decay=1.0)
 
 
 def test_a_resume_state_of_another_run_is_not_reused(tmp_path: Path) -> None:
