@@ -26,7 +26,7 @@ concatenation with DiPA's trajectory encoding, DiPA's decoder and DiPA's loss: s
 
 Training has up to four stages, in one ``fit``, each resumable from its own subfolder:
 
-1. **Pose pretraining** (``pose_epochs``, default 3; needs the dataset's keypoints): the CNN
+1. **Pose pretraining** (``pose_epochs``, default 6; needs the dataset's keypoints): the CNN
    and a linear pose head regress every distinct training crop's pose targets (its 17
    keypoints and three offsets: nose − ears, ankles − hips, shoulders − hips), each
    standardised over the training crops (:func:`standardisation` says why), squared error
@@ -65,7 +65,12 @@ Training has up to four stages, in one ``fit``, each resumable from its own subf
    beats them on val. The CNN and the pose head stay as stage 1 left them. Measured on the
    default world (perf/RESULTS.md, "app_net variants"): with the DiPA part learning at 0.1
    of the rate, stage 3 reshaped DiPA's short-horizon mixture and its NLL on the full test
-   set at 1 s was worse than ``dipa``'s by about twice ``dipa``'s own interval.
+   set at 1 s was worse than ``dipa``'s by about twice ``dipa``'s own interval. What is
+   validated, kept and returned is a moving average of the weights (``appearance_average``,
+   decay 0.998 per step, about three epochs): stage 3 overfits the few hundred training
+   pedestrians within a few epochs, and without the average which early epoch won on val
+   decided much of the result (perf/RESULTS.md, "app_net stage 3 chosen on val": stage-3
+   seeds alone moved the full-set NLL at 1 s from +0.015 to +0.055 against ``dipa``).
 4. **End-to-end fine-tuning** (``finetune_epochs``, default 0): everything, CNN and pose
    head included, with DiPA's loss, the DiPA part at a further ``finetune_lr_scale`` of the
    learning rate; the paper's App-net trains its CNN against the mode loss, and this stage
@@ -167,14 +172,14 @@ class AppNetOptions(AppearanceOptions):
     image_size: int = 40
     image_input: str = "features"
     image_features: int = 32
-    pose_epochs: int = 3
+    pose_epochs: int = 6
     pose_folds: int = 2
     pose_batch_size: int = 128
     pose_mirror: bool = False
     warm_start: bool = True
     trajectory_lr_scale: float = 0.0
     appearance_lr_scale: float = 0.5
-    appearance_average: float = 0.0
+    appearance_average: float = 0.998
     finetune_epochs: int = 0
     finetune_lr_scale: float = 0.1
     windows_per_group: int = 16

@@ -144,8 +144,11 @@ def test_app_pose_finds_the_cue_that_trajectories_miss(cue: Dataset, dipa_error)
 
 
 def test_app_net_finds_the_cue_in_the_crops(cue: Dataset, dipa_error) -> None:
+    # Eight steps per epoch here: the default average (decay 0.998 per step, about three
+    # epochs of the default dataset) would still be mostly the starting DiPA.
     seeing = _fitted(AppNet(threads=1, **{**ONE_MODE, "epochs": 16}, image_size=16,
-                            image_crop=1.0, pose_epochs=4), cue, rows=512)
+                            image_crop=1.0, pose_epochs=4, appearance_average=0.9),
+                     cue, rows=512)
     assert _final_error(seeing, cue) < 0.8 * dipa_error
 
 
