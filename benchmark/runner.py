@@ -149,16 +149,18 @@ class Scores:
     closest: np.ndarray  # (N,) int64 index of the mode closest to the truth at the last horizon
 
 
-def score(dataset: Dataset, predictor: Any, name: str, *, progress: bool = True) -> Scores:
-    """Per-instance values of every applicable metric over the test split, and the mode
-    weights with the closest mode at the dataset's last horizon (for calibration)."""
+def score(dataset: Dataset, predictor: Any, name: str, *, progress: bool = True,
+          split: str = "test") -> Scores:
+    """Per-instance values of every applicable metric over a split (the test split unless
+    told), and the mode weights with the closest mode at the dataset's last horizon (for
+    calibration)."""
     steps = dataset.horizon_steps
     last = steps[-1] - 1
     parts: list[dict[str, dict[int, np.ndarray]]] = []
     weights: list[np.ndarray] = []
     closest: list[np.ndarray] = []
     predict_s, modes = 0.0, 0
-    for forecast, future, elapsed in forecasts(dataset.split("test"), predictor, name,
+    for forecast, future, elapsed in forecasts(dataset.split(split), predictor, name,
                                                progress=progress):
         predict_s += elapsed
         if modes and forecast.num_modes != modes:
@@ -171,7 +173,7 @@ def score(dataset: Dataset, predictor: Any, name: str, *, progress: bool = True)
         weights.append(np.asarray(forecast.weights, dtype=np.float64))
         closest.append(metrics.closest_mode(forecast.means[:, :, last], future[:, last]))
     if not parts:
-        raise PedbenchError(f"dataset {dataset.name!r} has an empty test split")
+        raise PedbenchError(f"dataset {dataset.name!r} has an empty {split} split")
     values = {m: {h: np.concatenate([p[m][h] for p in parts]) for h in steps} for m in parts[0]}
     return Scores(values, predict_s, modes, np.concatenate(weights), np.concatenate(closest))
 

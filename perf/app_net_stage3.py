@@ -33,7 +33,6 @@ import argparse
 import sys
 import time
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import torch
@@ -45,7 +44,7 @@ import predictors.dipa as dipa_module  # noqa: E402
 from benchmark import metrics, runner  # noqa: E402
 from benchmark.data.format import open_dataset  # noqa: E402
 from benchmark.data.nuscenes.assemble import in_cue_window  # noqa: E402
-from benchmark.data.nuscenes.builder import _initiations  # noqa: E402
+from benchmark.data.nuscenes.builder import initiations  # noqa: E402
 from benchmark.protocol import PredictorError  # noqa: E402
 from benchmark.results import horizon_key  # noqa: E402
 from predictors.training import TrainingSummary  # noqa: E402
@@ -107,6 +106,9 @@ def main() -> None:
                         help="synthetic dataroot of the dataset: adds val rows")
     parser.add_argument("options", nargs="*", help="app_net options, key=value")
     args = parser.parse_args()
+    bad = [o for o in args.options if "=" not in o]
+    if bad:
+        parser.error(f"options are key=value; got {', '.join(bad)}")
     options = dict(o.split("=", 1) for o in args.options)
     _patch(args.donor, args.dipa, args.train_donor)
     dataset = open_dataset(args.dataset)
@@ -134,9 +136,7 @@ def main() -> None:
             raise SystemExit(f"{args.record}: its {subset} instances are not the dataset's")
         theirs = {metric: [record[f"{subset}/{metric}/{horizon_key(h)}"]
                            for h in dataset.horizons_s] for metric in METRICS}
-        ours = {metric: [scores.values[metric][step][rows] for step in dataset.horizon_steps]
-                for metric in METRICS}
-        _print_row(args.label, subset, ours, theirs)
+        _print_row(args.label, subset, _by_metric(scores, dataset, rows), theirs)
 
 
 def _print_row(label: str, subset: str, ours: dict[str, list[np.ndarray]],
@@ -152,33 +152,26 @@ def _print_row(label: str, subset: str, ours: dict[str, list[np.ndarray]],
     print(f"{label} {subset:15s} " + " | ".join(cells), flush=True)
 
 
-def _split_values(dataset, split, predictor, name: str) -> dict[str, list[np.ndarray]]:
-    """Per-instance metric values of ``predictor`` over a split, per horizon."""
-    parts = [metrics.per_instance(forecast, future, dataset.horizon_steps)
-             for forecast, future, _ in runner.forecasts(split, predictor, name,
-                                                         progress=False)]
-    return {metric: [np.concatenate([p[metric][step] for p in parts])
-                     for step in dataset.horizon_steps] for metric in METRICS}
-
-
 def cue_window_rows(dataset, split_name: str, dataroot: Path) -> np.ndarray:
     """Rows of a split whose t0 lies in [cue, onset) of a motion initiation: the builder's
     rule (:func:`in_cue_window`), with each instance's token and t0 read from the frames
     table row of its t0 crop."""
-    version = dataset.manifest["source"]["version"]
-    initiations = _initiations(SimpleNamespace(dataroot=Path(dataroot), version=version))
-    if initiations is None:
+    windows = initiations(dataroot, dataset.manifest["source"]["version"])
+    if windows is None:
         raise SystemExit(f"{dataroot}: not a synthetic dataroot (no behaviour table)")
     split = dataset.split(split_name)
     frames = dataset.table("frames").set_index("crop_index")
     at_t0 = frames.loc[split.crop_index[:, -1]]
     tokens = at_t0["instance_token"].to_numpy(object)
     t0_us = at_t0["grid_timestamp_us"].to_numpy(np.int64)
-    return np.flatnonzero(in_cue_window(tokens, t0_us, initiations))
+    return np.flatnonzero(in_cue_window(tokens, t0_us, windows))
 
 
 def _val_rows(label: str, dataset, predictor, dipa_folder: Path, dataroot: Path) -> None:
     """app_net − dipa on the val split and on its cue-window instances."""
+    if "initiation" not in dataset.evaluation_sets:
+        raise SystemExit(f"dataset {dataset.name!r} has no initiation set: it was not built "
+                         "from a synthetic dataroot, so --dataroot does not apply")
     test_rows = cue_window_rows(dataset, "test", dataroot)
     if not np.array_equal(test_rows, dataset.evaluation_rows("initiation")):
         raise SystemExit(f"{dataroot}: the cue-window rule does not give the dataset's own "
@@ -186,13 +179,21 @@ def _val_rows(label: str, dataset, predictor, dipa_folder: Path, dataroot: Path)
     rows = cue_window_rows(dataset, "val", dataroot)
     reference = dipa_module.DiPA()
     reference.load(dipa_folder)
-    val = dataset.split("val")
-    ours = _split_values(dataset, val, predictor, "app_net")
-    theirs = _split_values(dataset, val, reference, "dipa")
-    _print_row(label, "val_full", ours, theirs)
-    _print_row(label, f"val_initiation (n = {len(rows)})",
-               {m: [v[rows] for v in vs] for m, vs in ours.items()},
-               {m: [v[rows] for v in vs] for m, vs in theirs.items()})
+    ours = runner.score(dataset, predictor, "app_net", progress=False, split="val")
+    theirs = runner.score(dataset, reference, "dipa", progress=False, split="val")
+    _print_row(label, "val_full", _by_metric(ours, dataset), _by_metric(theirs, dataset))
+    if len(rows) == 0:
+        print(f"{label} val_initiation  empty (n = 0)", flush=True)
+        return
+    _print_row(label, f"val_initiation (n = {len(rows)})", _by_metric(ours, dataset, rows),
+               _by_metric(theirs, dataset, rows))
+
+
+def _by_metric(scores, dataset, rows=None) -> dict[str, list[np.ndarray]]:
+    """metric -> per-instance values at each horizon (of ``rows`` only, when given)."""
+    pick = slice(None) if rows is None else rows
+    return {metric: [scores.values[metric][step][pick] for step in dataset.horizon_steps]
+            for metric in METRICS}
 
 
 if __name__ == "__main__":

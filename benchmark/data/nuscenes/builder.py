@@ -151,7 +151,7 @@ def build(
                            history_steps=HISTORY_STEPS, future_steps=FUTURE_STEPS,
                            horizons_s=HORIZONS_S, rate_hz=1e6 / GRID_STEP_US, source=source,
                            builder=builder, counts=_counts(finished, skipped),
-                           initiations=_initiations(tables))
+                           initiations=initiations(tables.dataroot, tables.version))
         shutil.rmtree(work, ignore_errors=True)
         if pose_backend is not None:
             from benchmark.data.keypoints import add_keypoints
@@ -238,16 +238,16 @@ def _source(tables: NuScenesTables) -> dict[str, Any]:
     return source
 
 
-def _initiations(tables: NuScenesTables) -> dict[str, np.ndarray] | None:
+def initiations(dataroot: Path, version: str) -> dict[str, np.ndarray] | None:
     """instance token -> (n, 2) true (cue, onset) timestamps of its motion initiations, us,
     from a synthetic dataroot's behaviour table; None for any other dataroot (real data has
     no behaviour truth, so no ``initiation`` set)."""
     from benchmark.data.synthetic.extras import read_behaviours
 
-    if not (tables.dataroot / tables.version / "synthetic_config.json").is_file():
+    if not (Path(dataroot) / version / "synthetic_config.json").is_file():
         return None
     out = {}
-    for token, row in read_behaviours(tables.dataroot, tables.version).items():
+    for token, row in read_behaviours(Path(dataroot), version).items():
         pairs = row.get("initiations")
         if pairs is None:  # a dataroot of the first generator: one initiation at most
             pairs = [] if row.get("cue_timestamp") is None else [row]
