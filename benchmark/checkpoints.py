@@ -1,6 +1,11 @@
 """Train-if-needed: checkpoints tied to the dataset fingerprint and the predictor config.
 
-A checkpoint lives at ``$PEDBENCH_HOME/checkpoints/<dataset>-<fingerprint12>/<predictor>/``.
+A checkpoint lives at ``$PEDBENCH_HOME/checkpoints/<dataset>-<fingerprint12>/<predictor>/``
+when it was trained with the predictor's default config and seed 0, and at
+``<predictor>@<variant>/`` otherwise, where ``variant`` is the first 12 hex digits of the
+SHA-256 of the effective config and seed (:func:`variant_name`). So a study of seeds or
+options keeps one checkpoint per setting and never costs the default one; going back to a
+setting loads its checkpoint instead of training again.
 
 Training happens in a sibling folder, ``.<predictor>.training/``, which replaces the
 checkpoint folder by a rename only once it is complete, so a failed, interrupted or refused
@@ -52,8 +57,20 @@ class CheckpointState:
     train_s: float
 
 
-def checkpoint_dir(dataset: Dataset, predictor_name: str) -> Path:
-    return paths.checkpoints_dir() / f"{dataset.name}-{dataset.fingerprint[:12]}" / predictor_name
+def checkpoint_dir(dataset: Dataset, predictor_name: str, variant: str | None = None) -> Path:
+    """The folder of ``predictor_name``'s checkpoint on ``dataset``: the default setting's
+    when ``variant`` is None, else that of :func:`variant_name`'s setting."""
+    folder = predictor_name if variant is None else f"{predictor_name}@{variant}"
+    return paths.checkpoints_dir() / f"{dataset.name}-{dataset.fingerprint[:12]}" / folder
+
+
+def variant_name(config: dict, seed: int, default_config: dict | None) -> str | None:
+    """None for the default setting (``config`` equal to ``default_config`` and seed 0, or
+    no ``default_config`` known), else 12 hex digits naming this config and seed."""
+    if default_config is None or (seed == 0 and config == default_config):
+        return None
+    text = json.dumps({"config": config, "seed": seed}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
 def training_dir(directory: Path) -> Path:
@@ -105,14 +122,20 @@ def ensure_trained(
     progress: bool = True,
     retrain: bool = False,
     log=None,
+    default_config: dict | None = None,
 ) -> CheckpointState:
     """Load the matching checkpoint, or train one (resuming an interrupted run) and save it;
-    the checkpoint folder is replaced only by a complete successor."""
+    the checkpoint folder is replaced only by a complete successor.
+
+    ``default_config`` (the config of the predictor built without options) puts any other
+    config or seed in a folder of its own (:func:`variant_name`); without it every setting
+    shares the predictor's one folder."""
     log = log or (lambda message: print(message, file=sys.stderr))
     seed = check_seed(seed)
-    directory = checkpoint_dir(dataset, plugin.name)
-    staging = training_dir(directory)
     key = training_key(dataset, plugin, predictor, seed)
+    variant = variant_name(key["predictor"]["config"], seed, default_config)
+    directory = checkpoint_dir(dataset, plugin.name, variant)
+    staging = training_dir(directory)
     if not retrain:
         if _is_complete(directory, key, plugin, log):
             return _load(predictor, directory)

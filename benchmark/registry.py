@@ -239,6 +239,12 @@ def create(
     return info, _instantiate(info, config or {})
 
 
+def default_config(info: PluginInfo) -> dict[str, Any]:
+    """The config of ``info``'s predictor created without options (what its checkpoints
+    of the default setting were trained with)."""
+    return predictor_config(_instantiate(info, {}))
+
+
 def _listing_of(info: PluginInfo) -> PredictorListing:
     try:
         predictor = _instantiate(info, {})

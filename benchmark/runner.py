@@ -117,8 +117,11 @@ def check_test_split(dataset: Dataset, inputs: frozenset[str]) -> None:
 def trained(cfg: RunConfig, dataset: Dataset, plugin, predictor) -> CheckpointState | None:
     if not is_trainable(predictor):
         return None
+    # Options that change nothing trained (threads, device) keep the default folder.
+    default = registry.default_config(plugin) if cfg.config else registry.predictor_config(
+        predictor)
     return ensure_trained(dataset, plugin, predictor, seed=cfg.seed, progress=cfg.progress,
-                          retrain=cfg.retrain, log=_log)
+                          retrain=cfg.retrain, log=_log, default_config=default)
 
 
 def forecasts(

@@ -70,8 +70,12 @@ def fake(monkeypatch):
         made.append(Fake(**(config or {})))
         return PLUGIN, made[-1]
 
-    real_create = registry.create
+    def default_config(info):
+        return Fake().config if info is PLUGIN else real_default_config(info)
+
+    real_create, real_default_config = registry.create, registry.default_config
     monkeypatch.setattr(registry, "create", create)
+    monkeypatch.setattr(registry, "default_config", default_config)
     return made
 
 
@@ -97,6 +101,26 @@ def test_a_different_config_or_seed_retrains_from_scratch(dataset, tmp_path, fak
     assert fake[1].fits and not fake[1].fits[0]["resumed"]
     _run(dataset, tmp_path, config={"offset": 0.25}, seed=3)
     assert fake[2].fits[0]["seed"] == 3 and not fake[2].fits[0]["resumed"]
+
+
+def test_each_config_and_seed_keeps_a_checkpoint_of_its_own(dataset, tmp_path, fake,
+                                                            monkeypatch):
+    monkeypatch.setenv("PEDBENCH_HOME", str(tmp_path / "home"))  # no other test's checkpoints
+    default = _run(dataset, tmp_path).checkpoint.directory
+    assert default == checkpoints.checkpoint_dir(dataset, "fake")
+    before = (default / checkpoints.COMPLETE).read_bytes()
+    other = _run(dataset, tmp_path, config={"offset": 0.25}).checkpoint
+    seeded = _run(dataset, tmp_path, seed=1).checkpoint
+    assert other.trained_now and seeded.trained_now
+    folders = {default.name, other.directory.name, seeded.directory.name}
+    assert len(folders) == 3 and all(re.fullmatch(r"fake(@[0-9a-f]{12})?", f) for f in folders)
+    assert (default / checkpoints.COMPLETE).read_bytes() == before
+    # Going back to any of them loads it; an option equal to the default is the default.
+    assert not _run(dataset, tmp_path).checkpoint.trained_now
+    assert not _run(dataset, tmp_path, config={"offset": 0.25}).checkpoint.trained_now
+    again = _run(dataset, tmp_path, config={"offset": 0.0}).checkpoint
+    assert not again.trained_now and again.directory == default
+    assert [f for f in fake if f.fits] == fake[:3]
 
 
 def test_another_dataset_build_never_reuses_a_checkpoint(tmp_path, fake):
