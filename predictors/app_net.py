@@ -423,6 +423,7 @@ class AppNet(AppearancePredictor):
                                           "best_epoch": s.best_epoch + 1,
                                           "best_value": s.best_value}
                                    for name, s in summaries.items()}
+        self.calibrate(val)
 
     def _pretrain_pose(self, encoder: CropEncoder, train: TrainingSplit, val: TrainingSplit,
                        seed: int, key: dict[str, Any], stage: Any, progress: bool,

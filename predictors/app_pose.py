@@ -100,6 +100,7 @@ class AppPose(AppearancePredictor):
             )
         self.network, self.grid = network.eval(), grid
         self.record_training(seed, summary)
+        self.calibrate(val)
 
 
 def agent_future(future: np.ndarray, agent: AgentFrames) -> np.ndarray:

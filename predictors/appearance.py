@@ -30,6 +30,7 @@ from torch import Tensor, nn
 
 from benchmark.protocol import Forecast, History, NDArrayF64, TrainingSplit
 from predictors import frames
+from predictors.calibration import with_gain
 from predictors.checkpoints import CheckpointedModel, TimeGrid
 from predictors.dipa import (
     AgentFrames,
@@ -97,12 +98,6 @@ def split_options(options: Mapping[str, Any], extra: type, predictor: str
 
 
 def _coerce_any(predictor: str, name: str, value: Any, kind: str) -> Any:
-    if kind == "bool":
-        if isinstance(value, bool):
-            return value
-        if isinstance(value, str) and value.lower() in ("true", "false"):
-            return value.lower() == "true"
-        raise ConfigError(f"predictor {predictor!r}: option {name} needs true or false")
     if kind in ("str", "str | None"):
         if value is None or isinstance(value, str):
             return value
@@ -258,7 +253,7 @@ class AppearancePredictor(CheckpointedModel):
 
         with torch_threads(self.threads), torch.inference_mode():
             output = network(self._tensor(agent.motion), *self.frame_inputs(history, agent))
-        return agent.forecast(output)
+        return with_gain(agent.forecast(output), history, self.mean_gain)
 
     def record_training(self, seed: int, summary: Any) -> None:
         self.training = {"seed": seed, "epochs_run": summary.epochs_run,

@@ -18,6 +18,7 @@ import torch
 from torch import Tensor, nn
 
 from benchmark.protocol import History, NDArrayF64, PredictorError
+from predictors.calibration import GAIN_RANGE, fit_gain
 from predictors.training import atomic_json_save, atomic_torch_save
 
 MODEL_FILE = "model.pt"
@@ -152,6 +153,9 @@ class CheckpointedModel:
     network: nn.Module | None
     grid: TimeGrid | None
     training: dict[str, Any]
+    #: Gain of the mean mode's correction to constant velocity, fitted on val after
+    #: training (:mod:`predictors.calibration`); 1 keeps the network's forecast.
+    mean_gain: float = 1.0
 
     def build_network(self, grid: TimeGrid) -> nn.Module:
         raise NotImplementedError
@@ -168,6 +172,7 @@ class CheckpointedModel:
         save_checkpoint(Path(directory), network, {
             "predictor": self.name, "format": self.checkpoint_format, "config": self.config,
             "grid": grid.to_json(), "training": self.training,
+            "calibration": {"mean_gain": self.mean_gain},
         })
 
     def load(self, directory: Path) -> None:
@@ -190,3 +195,18 @@ class CheckpointedModel:
                                   "train again") from None
         self.network, self.grid = network.to(self.device).eval(), grid
         self.training = dict(payload.get("training", {}))
+        gain = payload.get("calibration", {}).get("mean_gain", 1.0)
+        if not isinstance(gain, int | float) or not GAIN_RANGE[0] <= gain <= GAIN_RANGE[1]:
+            raise CheckpointError(f"{directory}: calibration.mean_gain {gain!r} is not a number "
+                                  f"in {list(GAIN_RANGE)}; train again")
+        self.mean_gain = float(gain)
+
+    def calibrate(self, val: Any) -> None:
+        """Fit :attr:`mean_gain` on ``val`` when the config asks for it and there is a mean
+        mode (``mean_weight`` > 0); otherwise keep 1."""
+        self.mean_gain = 1.0
+        settings = getattr(self, "settings", None)
+        if settings is None or not settings.calibrate_mean_mode or settings.mean_weight <= 0:
+            return
+        self.mean_gain = fit_gain(self.predict, val, frozenset(self.inputs))
+        self.training["mean_gain"] = self.mean_gain

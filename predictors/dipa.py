@@ -46,6 +46,7 @@ from torch import Tensor, nn
 
 from benchmark.protocol import Forecast, History, NDArrayF64, PredictorError, TrainingSplit
 from predictors import frames
+from predictors.calibration import with_gain
 from predictors.checkpoints import CheckpointedModel, TimeGrid
 from predictors.layers import (
     MixtureDecoder,
@@ -86,6 +87,8 @@ class DiPAConfig:
     error expected under the mode weights; both 0 give the loss without a mean mode, in
     which winner-takes-all regresses every mode).
     Optimisation: see :class:`predictors.training.TrainOptions`.
+    ``calibrate_mean_mode``: after training, fit the gain of the mean mode's correction to
+    constant velocity on the val split (:mod:`predictors.calibration`); false keeps gain 1.
     """
 
     modes: int = 5
@@ -111,6 +114,7 @@ class DiPAConfig:
     grad_clip_norm: float = 5.0
     weight_decay: float = 0.0
     final_lr_fraction: float = 0.05
+    calibrate_mean_mode: bool = True
 
     @classmethod
     def from_options(cls, options: Mapping[str, Any], predictor: str = NAME) -> DiPAConfig:
@@ -151,7 +155,13 @@ class DiPAConfig:
         return TrainOptions(**{name: getattr(self, name) for name in shared}, monitor="loss")
 
 
-def _coerce(predictor: str, name: str, value: Any, kind: str) -> int | float:
+def _coerce(predictor: str, name: str, value: Any, kind: str) -> int | float | bool:
+    if kind == "bool":
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "false"):
+            return value.lower() == "true"
+        raise ConfigError(f"predictor {predictor!r}: option {name} needs true or false")
     target = int if kind == "int" else float
     if isinstance(value, bool):
         value = None
@@ -338,6 +348,7 @@ class DiPA(CheckpointedModel):
         self.training = {"seed": seed, "epochs_run": summary.epochs_run,
                          "best_epoch": summary.best_epoch + 1,
                          "best_val_loss": summary.best_value}
+        self.calibrate(val)
 
     def _check_splits(self, train: TrainingSplit, val: TrainingSplit) -> TimeGrid:
         grid = TimeGrid.of(train)
@@ -381,7 +392,7 @@ class DiPA(CheckpointedModel):
         output = MixtureOutput(*(torch.cat([getattr(p, f) for p in parts])
                                  for f in ("means", "scale_tril", "logits")),
                                sigma_floor=self.settings.sigma_floor_m)
-        return agent.forecast(output)
+        return with_gain(agent.forecast(output), history, self.mean_gain)
 
 
 

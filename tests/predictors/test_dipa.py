@@ -4,6 +4,7 @@ after an interruption, divergence, and other sampling rates."""
 
 from __future__ import annotations
 
+import copy
 import csv
 import functools
 import math
@@ -122,7 +123,9 @@ def test_learns_to_beat_constant_velocity_on_closest_mode(walks, trained) -> Non
 
 def test_training_loss_terms_agree_with_the_benchmark_metrics(walks, trained) -> None:
     history, future = _test_batch(walks)
-    scores = metrics.summarize(trained.predict(history), future, [30])
+    raw = copy.copy(trained)  # the network's own forecast: without the val-fitted gain
+    raw.mean_gain = 1.0
+    scores = metrics.summarize(raw.predict(history), future, [30])
     test = walks.split("test")
     batches = TensorBatches(*trained.agent_tensors(test), batch_size=128, shuffle=False)
     with torch.no_grad():

@@ -1,0 +1,64 @@
+"""The mean mode's gain: how much of its learned correction to constant velocity to keep.
+
+Mode 0 of DiPA's decoder (and of the appearance predictors, which share it) regresses the
+conditional mean of the future as constant velocity plus a learned correction
+(:mod:`predictors.dipa`). Trained on one set of pedestrians, that correction can be too
+strong or too weak for others: on every ETH/UCY fold the val split (other time stretches
+of the training recordings) prefers a different size of it, and a held-out scene may share
+even less of it. After training, the predictor fits one number on the val split, the
+least-squares gain of the correction,
+
+    g = clip( Σ ⟨c, r⟩ / Σ ⟨c, c⟩ , 0, 2 ),   c = m₀ − a,   r = y − a,
+
+summed over val instances and future steps, where m₀ is mode 0's mean, a the constant-velocity
+path from the last observed displacement and y the true future (world metres; the ratio
+does not depend on the frame). Mode 0's means are then a + g (m₀ − a); the other modes, the
+covariances and the weights are left as trained. g = 1 keeps the network's forecast; g = 0
+would be constant velocity. The clip keeps a degenerate val split from inverting or
+tripling the correction. Measured per dataset in ``perf/results/dipa_modes.md``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from benchmark.protocol import Forecast, History, TrainingSplit
+
+GAIN_RANGE = (0.0, 2.0)
+_BATCH = 4096
+
+
+def cv_path(history: History) -> np.ndarray:
+    """(B, T, 2) constant-velocity path from the last observed displacement, world metres."""
+    positions = history.positions
+    step = history.timestamps[-1] - history.timestamps[-2]
+    velocity = (positions[:, -1] - positions[:, -2]) / step
+    return positions[:, -1, None, :] + velocity[:, None, :] * history.future_timestamps[None, :,
+                                                                                        None]
+
+
+def fit_gain(predict: Callable[[History], Forecast], val: TrainingSplit,
+             inputs: frozenset[str]) -> float:
+    """The least-squares gain of mode 0's correction on ``val`` (module docstring), from
+    ``predict`` run without a gain."""
+    num = den = 0.0
+    for history, future in val.batches(_BATCH, inputs=inputs):
+        anchor = cv_path(history)
+        correction = predict(history).means[:, 0] - anchor
+        num += float(np.sum(correction * (future - anchor)))
+        den += float(np.sum(correction * correction))
+    if den == 0.0:  # the network adds nothing to constant velocity: nothing to scale
+        return 1.0
+    return float(np.clip(num / den, *GAIN_RANGE))
+
+
+def with_gain(forecast: Forecast, history: History, gain: float) -> Forecast:
+    """``forecast`` with mode 0's correction to constant velocity scaled by ``gain``."""
+    if gain == 1.0:
+        return forecast
+    means = np.array(forecast.means, dtype=np.float64)
+    anchor = cv_path(history)
+    means[:, 0] = anchor + gain * (means[:, 0] - anchor)
+    return Forecast(means=means, covariances=forecast.covariances, weights=forecast.weights)
