@@ -4,7 +4,8 @@ measured in the same run, plus the trained model's accuracy against constant vel
 Usage::
 
     PEDBENCH_HOME=/tmp/dipa-home python perf/bench_dipa.py [--dataset DATASET]
-        [--walks N] [--threads 1] [--batch 20000] [--repeats 10] [--single 2000] [config=value ...]
+        [--walks N] [--threads 1] [--batch 20000] [--repeats 10] [--single 2000]
+        [--checkpoint DIR] [config=value ...]
 
 ``--dataset`` is a dataset folder or cached name (default: the embedded synthetic dataset,
 built on first use); ``--walks N`` instead writes a random-walk dataset with N training
@@ -101,6 +102,10 @@ def _speed_rows(predictor: DiPA, dataset: Dataset, args: argparse.Namespace) -> 
         predictor.predict(single)
         latencies.append(time.perf_counter() - start)
     cv_single = _median_s(lambda: cv.predict(single), args.single)
+    gain, predictor.mean_gain = predictor.mean_gain, 1.0  # the same network, no gain
+    plain_s = _median_s(lambda: predictor.predict(batch), args.repeats)
+    plain_single = _median_s(lambda: predictor.predict(single), args.single)
+    predictor.mean_gain = gain
     return [
         f"| batched inference, {args.batch} instances | {args.batch / dipa_s:,.0f} instances/s "
         f"| cv: {args.batch / cv_s:,.0f} /s; bare network on {len(motion)} rows: "
@@ -108,6 +113,9 @@ def _speed_rows(predictor: DiPA, dataset: Dataset, args: argparse.Namespace) -> 
         f"| single instance (median of {args.single}) | {1e3 * np.median(latencies):.2f} ms "
         f"(p90 {1e3 * np.percentile(latencies, 90):.2f} ms) | cv: {1e3 * cv_single:.3f} ms "
         "| ≤ 2 ms |",
+        f"| the same without the mean-mode gain (g = 1 instead of {gain:.3f}) "
+        f"| batched {args.batch / plain_s:,.0f} instances/s, single {1e3 * plain_single:.2f} ms "
+        "| (the cost of applying the gain) | |",
     ]
 
 
@@ -142,15 +150,21 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--single", type=int, default=2000)
     parser.add_argument("--save", type=Path, default=None, help="checkpoint folder to write")
+    parser.add_argument("--checkpoint", type=Path, default=None,
+                        help="load this trained checkpoint instead of training (speed and "
+                             "accuracy rows only)")
     parser.add_argument("options", nargs="*", help="DiPA options as key=value")
     args = parser.parse_args()
     options = dict(pair.split("=", 1) for pair in args.options)
     dataset = _dataset(args)
-    predictor, train_s = _train(dataset, args, options)
+    if args.checkpoint is not None:
+        predictor, train_s = DiPA(threads=args.threads, **options), None
+        predictor.load(args.checkpoint)
+    else:
+        predictor, train_s = _train(dataset, args, options)
     if args.save is not None:
         predictor.save(args.save)
     epochs = predictor.training["epochs_run"]
-    forward_s = _forward_pass_s(predictor, dataset, args.threads)
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"torch {torch.__version__}, {args.threads} threads, load average "
           f"{os.getloadavg()[0]:.2f}")
@@ -158,9 +172,11 @@ def main() -> None:
           f"{len(dataset.split('train'))}, val {len(dataset.split('val'))}, test "
           f"{len(dataset.split('test'))}; options {options or 'defaults'}\n")
     print("| step | dipa | baseline in the same run | target |\n|---|---|---|---|")
-    print(f"| training ({epochs} epochs, best {predictor.training['best_epoch']}) "
-          f"| {train_s:.1f} s ({train_s / epochs:.2f} s/epoch) "
-          f"| one forward pass over train, no gradients: {forward_s:.2f} s | ≤ 300 s |")
+    if train_s is not None:
+        forward_s = _forward_pass_s(predictor, dataset, args.threads)
+        print(f"| training ({epochs} epochs, best {predictor.training['best_epoch']}) "
+              f"| {train_s:.1f} s ({train_s / epochs:.2f} s/epoch) "
+              f"| one forward pass over train, no gradients: {forward_s:.2f} s | ≤ 300 s |")
     print("\n".join(_speed_rows(predictor, dataset, args)))
     h = dataset.horizons_s[-1]
     print(f"\n| set | n | predRMS@{h:g} | CV RMS@{h:g} | difference [95 % CI] | minADE@{h:g} "
