@@ -22,7 +22,9 @@ score). The loss, per batch (terms and the reasoning in :mod:`predictors.losses`
 
 where the last term trains the weights only and w_nll ramps from 0.1 to 1.0 over the first
 10 epochs. Adam at 2e-3 with a cosine decay to 5 % over 60 epochs, early
-stopping after 20 epochs without a better validation loss.
+stopping after 20 epochs without a better validation loss. After training, the gain of the
+mean mode's correction to constant velocity is fitted on the val split and applied to mode 0
+(:mod:`predictors.calibration`; ``calibrate_mean_mode=false`` keeps the network's forecast).
 
 The original DiPA's layer sizes and loss weights are not published in the reference; the
 defaults in :class:`DiPAConfig` are this benchmark's own, chosen to train on the default
