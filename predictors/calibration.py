@@ -27,7 +27,9 @@ import numpy as np
 from benchmark.protocol import Forecast, History, TrainingSplit
 
 GAIN_RANGE = (0.0, 2.0)
-_BATCH = 4096
+#: Instances per predict call while fitting: positions are small; a batch that reads crops
+#: holds H crops per instance (4096 × 10 crops of 96² would be 1.1 GB), so it stays small.
+_BATCH, _CROP_BATCH = 4096, 256
 
 
 def cv_path(history: History) -> np.ndarray:
@@ -44,7 +46,8 @@ def fit_gain(predict: Callable[[History], Forecast], val: TrainingSplit,
     """The least-squares gain of mode 0's correction on ``val`` (module docstring), from
     ``predict`` run without a gain."""
     num = den = 0.0
-    for history, future in val.batches(_BATCH, inputs=inputs):
+    batch = _CROP_BATCH if inputs & {"crops", "keypoints"} else _BATCH
+    for history, future in val.batches(batch, inputs=inputs):
         anchor = cv_path(history)
         correction = predict(history).means[:, 0] - anchor
         num += float(np.sum(correction * (future - anchor)))
