@@ -25,6 +25,8 @@ import pandas as pd
 
 from benchmark.data.eth_ucy import SCENES
 from benchmark.data.format import open_dataset
+from benchmark.errors import PedbenchError
+from predictors.cv import velocities
 
 WALK_MPS = (0.6, 1.5)
 STAND_MPS = 0.2
@@ -41,8 +43,7 @@ def recording(file: str) -> str:
 def split_rows(dataset, split: str) -> pd.DataFrame:
     part = dataset.split(split)
     history, future = part.history, part.future
-    step = float(np.diff(dataset.timestamps[-2:])[0])
-    velocity = (history[:, -1] - history[:, -2]) / step
+    velocity = velocities(history[:, -2:], dataset.timestamps[-2:])[:, 0]  # cv's velocity
     speed = np.linalg.norm(velocity, axis=1)
     horizon = float(dataset.future_timestamps[-1])
     cv_end = history[:, -1] + velocity * horizon
@@ -92,4 +93,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except PedbenchError as exc:  # a missing or damaged dataset or checkpoint: one line
+        raise SystemExit(f"{Path(__file__).name}: {exc}") from None

@@ -42,9 +42,9 @@ def cv_path(history: History) -> np.ndarray:
 
 
 def fit_gain(predict: Callable[[History], Forecast], val: TrainingSplit,
-             inputs: frozenset[str]) -> float:
+             inputs: frozenset[str], *, clip: bool = True) -> float:
     """The least-squares gain of mode 0's correction on ``val`` (module docstring), from
-    ``predict`` run without a gain."""
+    ``predict`` run without a gain; ``clip=False`` returns it unclipped (for reports)."""
     num = den = 0.0
     batch = _CROP_BATCH if inputs & {"crops", "keypoints"} else _BATCH
     for history, future in val.batches(batch, inputs=inputs):
@@ -54,7 +54,7 @@ def fit_gain(predict: Callable[[History], Forecast], val: TrainingSplit,
         den += float(np.sum(correction * correction))
     if den == 0.0:  # the network adds nothing to constant velocity: nothing to scale
         return 1.0
-    return float(np.clip(num / den, *GAIN_RANGE))
+    return float(np.clip(num / den, *GAIN_RANGE)) if clip else num / den
 
 
 def with_gain(forecast: Forecast, history: History, gain: float) -> Forecast:

@@ -49,6 +49,15 @@ def test_the_gain_undoes_a_correction_of_known_size(walks, factor, gain):
         pytest.approx(gain, rel=1e-9)
 
 
+def test_an_empty_split_or_no_correction_keeps_gain_1_and_a_report_can_skip_the_clip(walks):
+    val = walks.split("val")
+    inputs = frozenset({"positions"})
+    empty = walks.split("val").__class__(walks, "val", np.array([], dtype=np.int64))
+    assert len(empty) == 0 and fit_gain(_overshooting(val, 2.0), empty, inputs) == 1.0
+    assert fit_gain(_overshooting(val, 0.0), val, inputs) == 1.0  # CV itself: nothing to scale
+    assert fit_gain(_overshooting(val, -1.0), val, inputs, clip=False) == pytest.approx(-1.0)
+
+
 def test_the_gain_scales_mode_0_about_constant_velocity_and_nothing_else(walks):
     test = walks.split("test")
     history = test.history_batch(np.arange(len(test)), frozenset({"positions"}))
