@@ -64,9 +64,13 @@ def _patch(donor: Path, dipa: Path, train_donor: bool = False) -> None:
         stage = str(key.get("stage"))
         if not stage.startswith("pose"):
             began = time.perf_counter()
+            if stage == "finetune":  # show each epoch's validation against the start's
+                kwargs["on_epoch_end"] = lambda epoch, row: print(
+                    f"stage finetune epoch {epoch + 1}: {row}", flush=True)
             summary = train_model(model, objective, train, val, options, key=key, **kwargs)
             print(f"stage {key.get('stage')}: {time.perf_counter() - began:.0f} s, best "
-                  f"epoch {summary.best_epoch + 1} of {summary.epochs_run}", flush=True)
+                  f"epoch {summary.best_epoch + 1} of {summary.epochs_run} (0: the start), best "
+                  f"value {summary.best_value:.5f}", flush=True)
             return summary
         if train_donor and not (donor / stage / "resume.pt").is_file():
             began = time.perf_counter()

@@ -71,10 +71,14 @@ Training has up to four stages, in one ``fit``, each resumable from its own subf
    pedestrians within a few epochs, and without the average which early epoch won on val
    decided much of the result (perf/RESULTS.md, "app_net stage 3 chosen on val": stage-3
    seeds alone moved the full-set NLL at 1 s from +0.015 to +0.055 against ``dipa``).
-4. **End-to-end fine-tuning** (``finetune_epochs``, default 0): everything, CNN and pose
-   head included, with DiPA's loss, the DiPA part at a further ``finetune_lr_scale`` of the
-   learning rate; the paper's App-net trains its CNN against the mode loss, and this stage
-   does that, at minutes per epoch on a CPU.
+4. **End-to-end fine-tuning** (``finetune_epochs``, default 0): the CNN and the appearance
+   branch together, with DiPA's loss, at ``finetune_lr_scale`` of stage 3's learning rate;
+   after a warm start the DiPA part keeps stage 3's ``trajectory_lr_scale`` (frozen by
+   default), the moving average is validated and kept, and stage 3's weights stay unless
+   an epoch beats them on val. The paper's App-net trains its CNN against the mode loss,
+   and this stage does that, at about a minute per epoch on the default world. Measured
+   (perf/RESULTS.md, "app_net stage 4"): at stage 3's own rate, without the average and
+   without keeping stage 3's weights, one epoch undid most of stage 3's gain on val.
 
 With ``image_input=features pose_epochs=0`` stage 3 runs on a randomly initialised CNN and
 stage 4 is the only one that teaches the CNN, as the paper describes; it needs no keypoints
@@ -163,8 +167,8 @@ class AppNetOptions(AppearanceOptions):
     ``appearance_average``: stage 3 validates and keeps a moving average of its weights
     with this decay per step (0, the default: the weights themselves);
     ``finetune_epochs``: epochs of end-to-end
-    training after the frozen-CNN stage; ``finetune_lr_scale``: the DiPA part's learning
-    rate while fine-tuning, as a further fraction; ``windows_per_group``: consecutive
+    training after the frozen-CNN stage; ``finetune_lr_scale``: its learning rate as a
+    fraction of stage 3's; ``windows_per_group``: consecutive
     instances kept together in a fine-tuning batch; ``pretrained``: a local torchvision
     ``mobilenet_v3_small`` state-dict file (None: train from scratch)."""
 
@@ -180,8 +184,8 @@ class AppNetOptions(AppearanceOptions):
     trajectory_lr_scale: float = 0.0
     appearance_lr_scale: float = 0.5
     appearance_average: float = 0.998
-    finetune_epochs: int = 0
-    finetune_lr_scale: float = 0.1
+    finetune_epochs: int = 2
+    finetune_lr_scale: float = 0.3
     windows_per_group: int = 16
     pretrained: str | None = None
 
@@ -215,6 +219,19 @@ class CropEncoder(nn.Module):
                              persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1),
                              persistent=False)
+
+    #: Keep the CNN's BatchNorms in eval mode while the module trains (stage 4): their
+    #: running statistics stay stage 1's, and batches of a few pedestrians' crops do not
+    #: replace them.
+    hold_batch_norm = False
+
+    def train(self, mode: bool = True) -> CropEncoder:
+        super().train(mode)
+        if mode and self.hold_batch_norm:
+            for module in self.cnn.modules():
+                if isinstance(module, nn.BatchNorm2d):
+                    module.eval()
+        return self
 
     def encode(self, crops: Tensor) -> Tensor:
         """(U, S, S, 3) uint8 -> (U, F) features."""
@@ -406,17 +423,9 @@ class AppNet(AppearancePredictor):
                                                      estimators)
             summary = summaries["frozen"]
             if self.options.finetune_epochs:
-                network.dipa_lr_scale = self.options.finetune_lr_scale * (
-                    self.options.trajectory_lr_scale if self.options.warm_start else 1.0)
-                # Stage 2 or 3 already ramped the likelihood term up; keep it at full weight.
-                objective = MixtureObjective(replace(self.settings.schedule(), nll_ramp_epochs=0))
-                options = replace(self.settings.train_options(),
-                                  epochs=self.options.finetune_epochs)
-                summary = summaries["finetune"] = train_model(
-                    network, objective, train_batches, val_batches, options, seed=seed,
-                    key={**key, "stage": "finetune"}, workdir=stage("finetune"),
-                    progress=progress, desc=f"train {self.name} (end to end)")
-                network.dipa_lr_scale = 1.0
+                summary = summaries["finetune"] = self._finetune(
+                    network, train_batches, val_batches, seed, key, stage("finetune"),
+                    progress)
         self.network, self.grid = network.eval(), grid
         self.record_training(seed, summary)
         self.training["stages"] = {name: {"epochs_run": s.epochs_run,
@@ -424,6 +433,31 @@ class AppNet(AppearancePredictor):
                                           "best_value": s.best_value}
                                    for name, s in summaries.items()}
         self.calibrate(val)
+
+    def _finetune(self, network: AppearanceNetwork, train: GroupedCropBatches,
+                  val: GroupedCropBatches, seed: int, key: dict[str, Any],
+                  workdir: Path | None, progress: bool) -> Any:
+        """Stage 4: the whole network, CNN included, with DiPA's loss at full weight, at
+        ``finetune_lr_scale`` of stage 3's learning rate; after a warm start the DiPA part
+        keeps stage 3's ``trajectory_lr_scale`` (frozen by default), and, as in stage 3, the
+        moving average is what is validated and the starting weights are kept unless an
+        epoch beats them on val."""
+        o = self.options
+        scale = o.finetune_lr_scale * (o.appearance_lr_scale if o.warm_start else 1.0)
+        network.dipa_lr_scale = o.trajectory_lr_scale if o.warm_start else 1.0
+        network.frame_encoder.hold_batch_norm = True
+        # Stage 2 or 3 already ramped the likelihood term up; keep it at full weight.
+        objective = MixtureObjective(replace(self.settings.schedule(), nll_ramp_epochs=0))
+        options = replace(self.settings.train_options(), epochs=o.finetune_epochs,
+                          learning_rate=self.settings.learning_rate * scale)
+        try:
+            return train_model(network, objective, train, val, options, seed=seed,
+                               key={**key, "stage": "finetune"}, workdir=workdir,
+                               progress=progress, desc=f"train {self.name} (end to end)",
+                               keep_start=o.warm_start, average_decay=o.appearance_average)
+        finally:
+            network.dipa_lr_scale = 1.0
+            network.frame_encoder.hold_batch_norm = False
 
     def _pretrain_pose(self, encoder: CropEncoder, train: TrainingSplit, val: TrainingSplit,
                        seed: int, key: dict[str, Any], stage: Any, progress: bool,

@@ -422,6 +422,65 @@ def test_an_interrupted_app_net_training_resumes_to_the_same_weights(
         torch.testing.assert_close(ours[key], theirs[key], rtol=0, atol=0)
 
 
+def test_a_held_crop_encoder_trains_with_its_batch_norm_statistics_fixed() -> None:
+    encoder = app_net_module.CropEncoder(1.0, 16, 8, None)
+    norms = [m for m in encoder.cnn.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    crops = torch.randint(0, 255, (6, S, S, 3), dtype=torch.uint8)
+    before = [m.running_mean.clone() for m in norms]
+    encoder.hold_batch_norm = True
+    encoder.train()
+    assert encoder.training and encoder.cnn.training and not any(m.training for m in norms)
+    encoder.encode(crops).sum().backward()
+    assert all(torch.equal(m.running_mean, b) for m, b in zip(norms, before, strict=True))
+    assert norms[0].weight.grad is not None  # their scales and shifts still learn
+    encoder.hold_batch_norm = False
+    encoder.train()
+    assert all(m.training for m in norms)
+    encoder.encode(crops)
+    assert not torch.equal(norms[0].running_mean, before[0])
+
+
+def test_fine_tuning_holds_batch_norm_and_keeps_stage_3_unless_val_improves(
+    cue: Dataset, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Stage 4 runs at finetune_lr_scale of stage 3's rate, validates the moving average,
+    keeps the starting weights unless an epoch beats them, and holds the CNN's BatchNorm
+    statistics while it trains (and only then)."""
+    seen = {}
+    original = app_net_module.train_model
+
+    def spy(model, objective, train, val, options, **kwargs):
+        if kwargs["key"]["stage"] == "finetune":
+            encoder = model.frame_encoder
+            seen.update(lr=options.learning_rate, epochs=options.epochs,
+                        keep_start=kwargs["keep_start"], average=kwargs["average_decay"],
+                        held=encoder.hold_batch_norm, dipa_lr=model.dipa_lr_scale)
+            start = {k: v.clone() for k, v in model.state_dict().items()}
+            summary = original(model, objective, train, val, options, **kwargs)
+            seen["kept"] = summary.best_epoch == -1 and all(
+                torch.equal(v, start[k]) for k, v in model.state_dict().items())
+            return summary
+        return original(model, objective, train, val, options, **kwargs)
+
+    monkeypatch.setattr(app_net_module, "train_model", spy)
+    predictor = _fitted(AppNet(threads=1, epochs=1, pose_epochs=1, image_size=16,
+                               batch_size=64, finetune_epochs=1, finetune_lr_scale=1e-9,
+                               learning_rate=1e-3, appearance_lr_scale=0.5,
+                               appearance_average=0.9), cue, rows=128)
+    # At a learning rate of 5e-13 no epoch can beat the start by min_delta: stage 3's
+    # weights stay.
+    assert seen.pop("lr") == pytest.approx(5e-13)
+    assert seen == {"epochs": 1, "keep_start": True, "average": 0.9,
+                    "held": True, "dipa_lr": 0.0, "kept": True}
+    assert not predictor.network.frame_encoder.hold_batch_norm
+    assert predictor.network.dipa_lr_scale == 1.0
+    seen.clear()
+    _fitted(AppNet(threads=1, epochs=1, pose_epochs=1, image_size=16, batch_size=64,
+                   finetune_epochs=1, finetune_lr_scale=0.2, learning_rate=1e-3,
+                   appearance_lr_scale=0.5), cue, rows=128)
+    assert seen["lr"] == pytest.approx(1e-4)
+
+
 def test_app_pose_on_a_dataset_without_keypoints_names_the_command(tmp_path: Path) -> None:
     from benchmark.runner import RunConfig, SkipPredictor, prepare
     from tests.helpers import write_tiny_dataset
