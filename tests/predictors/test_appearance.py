@@ -153,10 +153,11 @@ def test_app_net_finds_the_cue_in_the_crops(cue: Dataset, dipa_error) -> None:
 
 
 def test_the_pose_stage_is_frozen_under_the_trajectory_network(cue: Dataset) -> None:
-    """Stage 2 trains on the frozen pose estimator: however long it runs, the CNN and the
-    pose head are what stage 1 made them, and the frames pass on the 40 pose targets."""
+    """Stage 3 trains on the frozen pose estimator: however long it runs, the CNN and the
+    pose head are what stage 1 made them (without stage 4, which trains the CNN), and the
+    frames pass on the 40 pose targets."""
     options = {"threads": 1, "pose_epochs": 1, "image_size": 16, "batch_size": 64,
-               "image_input": "keypoints"}
+               "image_input": "keypoints", "finetune_epochs": 0}
     short = _fitted(AppNet(**options, epochs=1), cue, rows=128)
     long = _fitted(AppNet(**options, epochs=3), cue, rows=128)
     encoders = short.network.frame_encoder, long.network.frame_encoder
