@@ -71,14 +71,17 @@ Training has up to four stages, in one ``fit``, each resumable from its own subf
    pedestrians within a few epochs, and without the average which early epoch won on val
    decided much of the result (perf/RESULTS.md, "app_net stage 3 chosen on val": stage-3
    seeds alone moved the full-set NLL at 1 s from +0.015 to +0.055 against ``dipa``).
-4. **End-to-end fine-tuning** (``finetune_epochs``, default 0): the CNN and the appearance
-   branch together, with DiPA's loss, at ``finetune_lr_scale`` of stage 3's learning rate;
+4. **End-to-end fine-tuning** (``finetune_epochs``, default 2): the CNN and the appearance
+   branch together, with DiPA's loss, at ``finetune_lr_scale`` (0.3) of stage 3's learning
+   rate, the CNN's BatchNorm statistics held at stage 1's (:attr:`CropEncoder.hold_batch_norm`);
    after a warm start the DiPA part keeps stage 3's ``trajectory_lr_scale`` (frozen by
    default), the moving average is validated and kept, and stage 3's weights stay unless
    an epoch beats them on val. The paper's App-net trains its CNN against the mode loss,
    and this stage does that, at about a minute per epoch on the default world. Measured
-   (perf/RESULTS.md, "app_net stage 4"): at stage 3's own rate, without the average and
-   without keeping stage 3's weights, one epoch undid most of stage 3's gain on val.
+   (perf/RESULTS.md, "app_net stage 4"): at the full learning rate, without the average,
+   without keeping stage 3's weights and with the BatchNorm statistics following stage 4's
+   batches, one epoch undid most of stage 3's gain on val; with the statistics following,
+   neither epoch beat stage 3 even at a tenth of its rate.
 
 With ``image_input=features pose_epochs=0`` stage 3 runs on a randomly initialised CNN and
 stage 4 is the only one that teaches the CNN, as the paper describes; it needs no keypoints
@@ -164,11 +167,11 @@ class AppNetOptions(AppearanceOptions):
     the warm start, as a fraction of the rest's (0, the default: DiPA stays frozen but for
     the decoder's weights on the appearance features); ``appearance_lr_scale``: stage 3's
     learning rate after the warm start, as a fraction of ``learning_rate``;
-    ``appearance_average``: stage 3 validates and keeps a moving average of its weights
-    with this decay per step (0, the default: the weights themselves);
+    ``appearance_average``: stages 3 and 4 validate and keep a moving average of their
+    weights with this decay per step (0: the weights themselves);
     ``finetune_epochs``: epochs of end-to-end
-    training after the frozen-CNN stage; ``finetune_lr_scale``: its learning rate as a
-    fraction of stage 3's; ``windows_per_group``: consecutive
+    training after the frozen-CNN stage (0: none); ``finetune_lr_scale``: its learning rate
+    as a fraction of stage 3's; ``windows_per_group``: consecutive
     instances kept together in a fine-tuning batch; ``pretrained``: a local torchvision
     ``mobilenet_v3_small`` state-dict file (None: train from scratch)."""
 
