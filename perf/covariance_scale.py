@@ -9,11 +9,12 @@ whether pedbench's predictors should (perf/RESULTS.md, "A covariance scale fitte
 
 Usage::
 
-    python perf/covariance_scale.py --predictor dipa --dataset DATASET --checkpoint DIR
-        [--predictor ... --dataset ... --checkpoint ...]
+    python perf/covariance_scale.py --dataset DATASET --checkpoint DIR
+        [--dataset ... --checkpoint ...]
 
-``--predictor`` is the registered name of the checkpoint's predictor (``dipa``,
-``app_pose``, ``app_net``): its own ``load`` reads the folder, gain included.
+The checkpoint's ``config.json`` names its predictor (``dipa``, ``app_pose``, ``app_net``)
+and the options it was trained with; that predictor is created with them and its own
+``load`` reads the folder, gain included.
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ from benchmark import registry
 from benchmark.data.format import open_dataset
 from benchmark.errors import PedbenchError
 from benchmark.metrics import mixture_nll
+from predictors.calibration import batch_size
+from predictors.checkpoints import saved_config
 
 _BOUNDS = (-3.0, 3.0)
 
@@ -35,9 +38,8 @@ _BOUNDS = (-3.0, 3.0)
 def forecasts(predictor, split) -> tuple[np.ndarray, ...]:
     """(means, covariances, weights, future) of a whole split, batched by what it reads."""
     inputs = frozenset(predictor.inputs)
-    batch = 256 if inputs & {"crops", "keypoints"} else 8192
     parts = [(f.means, f.covariances, f.weights, future)
-             for history, future in split.batches(batch, inputs=inputs)
+             for history, future in split.batches(batch_size(inputs), inputs=inputs)
              for f in [predictor.predict(history)]]
     return tuple(np.concatenate(column) for column in zip(*parts, strict=True))
 
@@ -54,30 +56,48 @@ def fitted_scale(val: tuple[np.ndarray, ...], step: int) -> float:
     return float(np.exp(result.x))
 
 
+def trained(checkpoint: Path):
+    """The predictor a checkpoint folder was trained as, created with its saved options and
+    loaded from it."""
+    saved = saved_config(checkpoint)
+    _, predictor = registry.create(str(saved.get("predictor")), saved.get("config", {}))
+    if not hasattr(predictor, "load"):
+        raise SystemExit(f"covariance_scale.py: {checkpoint}: predictor "
+                         f"{saved.get('predictor')!r} has no trained mixture to scale")
+    predictor.load(checkpoint)
+    return predictor
+
+
+def rows(dataset_path: str, checkpoint: Path) -> list[str]:
+    dataset = open_dataset(dataset_path)
+    empty = [s for s in ("val", "test") if len(dataset.split(s)) == 0]
+    if empty:
+        raise SystemExit(f"covariance_scale.py: dataset {dataset.name!r} has an empty "
+                         f"{empty[0]} split: nothing to fit or score a scale on")
+    predictor = trained(checkpoint)
+    val, test = (forecasts(predictor, dataset.split(s)) for s in ("val", "test"))
+    out = []
+    for horizon, step in zip(dataset.horizons_s, dataset.horizon_steps, strict=True):
+        index = step - 1
+        s = fitted_scale(val, index)
+        out.append(f"| {predictor.name} | {dataset.name} | {horizon:g} | {s:.2f} "
+                   f"| {step_nll(val, index, 1.0):+.3f} → {step_nll(val, index, s):+.3f} "
+                   f"| {step_nll(test, index, 1.0):+.3f} → {step_nll(test, index, s):+.3f} |")
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--predictor", action="append", required=True)
     parser.add_argument("--dataset", action="append", required=True)
     parser.add_argument("--checkpoint", action="append", type=Path, required=True)
     args = parser.parse_args()
-    if not len(args.predictor) == len(args.dataset) == len(args.checkpoint):
-        parser.error("give one --dataset and one --checkpoint per --predictor")
+    if len(args.dataset) != len(args.checkpoint):
+        parser.error("give one --checkpoint per --dataset")
+    table = [row for pair in zip(args.dataset, args.checkpoint, strict=True)
+             for row in rows(*pair)]
     print("| predictor | dataset | horizon (s) | s on val | val NLL before → after "
           "| test NLL before → after |\n|---|---|---:|---:|---|---|")
-    for name, dataset_path, checkpoint in zip(args.predictor, args.dataset, args.checkpoint,
-                                              strict=True):
-        dataset = open_dataset(dataset_path)
-        _, predictor = registry.create(name)
-        predictor.load(checkpoint)
-        val, test = (forecasts(predictor, dataset.split(s)) for s in ("val", "test"))
-        for horizon, step in zip(dataset.horizons_s, dataset.horizon_steps, strict=True):
-            index = step - 1
-            s = fitted_scale(val, index)
-            print(f"| {name} | {dataset.name} | {horizon:g} | {s:.2f} "
-                  f"| {step_nll(val, index, 1.0):+.3f} → {step_nll(val, index, s):+.3f} "
-                  f"| {step_nll(test, index, 1.0):+.3f} → {step_nll(test, index, s):+.3f} |",
-                  flush=True)
-
+    print("\n".join(table))
 
 if __name__ == "__main__":
     try:

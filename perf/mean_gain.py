@@ -26,6 +26,8 @@ from benchmark.data.format import open_dataset
 from benchmark.errors import PedbenchError
 from predictors import frames
 from predictors.calibration import cv_path, fit_gain
+from predictors.checkpoints import saved_config
+from predictors.cv import velocities
 from predictors.dipa import DiPA
 
 #: Walkers, for the error decomposition of ``--axes``: last observed speed above this (m/s).
@@ -38,9 +40,8 @@ def agent_axes(predictor: DiPA, split) -> tuple[np.ndarray, np.ndarray, np.ndarr
     observed speeds (m/s)."""
     corrections, residuals, speeds = [], [], []
     for history, future in split.batches(8192):
-        step = history.positions[:, -1] - history.positions[:, -2]
-        speeds.append(np.hypot(step[:, 0], step[:, 1])
-                      / (history.timestamps[-1] - history.timestamps[-2]))
+        velocity = velocities(history.positions[:, -2:], history.timestamps[-2:])[:, 0]
+        speeds.append(np.hypot(velocity[:, 0], velocity[:, 1]))
         anchor = cv_path(history)
         rotation = frames.rotations(frames.estimate_heading(history.positions,
                                                             history.timestamps))
@@ -56,6 +57,8 @@ def walker_errors(correction: np.ndarray, residual: np.ndarray, speed: np.ndarra
     """Mean along-track error, RMS along and RMS across at the last step of the walkers'
     forecasts CV + gain × correction, metres."""
     error = (gain * correction[:, -1] - residual[:, -1])[speed > WALKING_MPS]
+    if len(error) == 0:
+        return "— / — / —"
     return (f"{np.mean(error[:, 0]):+.2f} / {np.sqrt(np.mean(error[:, 0] ** 2)):.2f} / "
             f"{np.sqrt(np.mean(error[:, 1] ** 2)):.2f}")
 
@@ -79,16 +82,23 @@ def main() -> None:
     args = parser.parse_args()
     if len(args.dataset) != len(args.checkpoint):
         parser.error("give one --checkpoint per --dataset")
-    print("| dataset | gain on val | gain on test (not used) |\n|---|---:|---:|")
-    axes, walkers = [], []
+    rows, axes, walkers = [], [], []
     for dataset_path, checkpoint in zip(args.dataset, args.checkpoint, strict=True):
         dataset = open_dataset(dataset_path)
-        predictor = DiPA()
+        empty = [s for s in ("val", "test") if len(dataset.split(s)) == 0]
+        if empty:  # fit_gain would report 1 for it, which says nothing
+            raise SystemExit(f"mean_gain.py: dataset {dataset.name!r} has an empty {empty[0]} "
+                             "split: no gain to fit on it")
+        saved = saved_config(checkpoint)
+        if saved.get("predictor") != "dipa":
+            raise SystemExit(f"mean_gain.py: {checkpoint} holds a {saved.get('predictor')!r} "
+                             "checkpoint, not a dipa one")
+        predictor = DiPA(**saved.get("config", {}))  # the options it was trained with
         predictor.load(checkpoint)
         predictor.mean_gain = 1.0
         gains = [fit_gain(predictor.predict, dataset.split(s), predictor.inputs, clip=False)
                  for s in ("val", "test")]
-        print(f"| {dataset.name} | {gains[0]:.2f} | {gains[1]:.2f} |")
+        rows.append(f"| {dataset.name} | {gains[0]:.2f} | {gains[1]:.2f} |")
         if args.axes:
             (val_c, val_r, _), (test_c, test_r, speed) = (
                 agent_axes(predictor, dataset.split(s)) for s in ("val", "test"))
@@ -101,6 +111,8 @@ def main() -> None:
             walkers.append(f"| {dataset.name} | {int(np.sum(speed > WALKING_MPS))} | "
                            f"{walker_errors(test_c, test_r, speed, 0.0)} | "
                            f"{walker_errors(test_c, test_r, speed, gains[0])} |")
+    print("| dataset | gain on val | gain on test (not used) |\n|---|---:|---:|")
+    print("\n".join(rows))
     if axes:
         print("\n| dataset | val gain along / across | test gain along / across (not used) "
               "| test RMS at the last step: CV | one val gain | two val gains |\n"

@@ -25,6 +25,7 @@ from collections.abc import Callable
 import numpy as np
 
 from benchmark.protocol import Forecast, History, TrainingSplit
+from predictors.cv import velocities
 
 GAIN_RANGE = (0.0, 2.0)
 #: Instances per predict call while fitting: positions are small; a batch that reads crops
@@ -32,11 +33,16 @@ GAIN_RANGE = (0.0, 2.0)
 _BATCH, _CROP_BATCH = 4096, 256
 
 
+def batch_size(inputs: frozenset[str]) -> int:
+    """Instances per predict call for a predictor reading ``inputs`` (see ``_CROP_BATCH``)."""
+    return _CROP_BATCH if inputs & {"crops", "keypoints"} else _BATCH
+
+
 def cv_path(history: History) -> np.ndarray:
-    """(B, T, 2) constant-velocity path from the last observed displacement, world metres."""
+    """(B, T, 2) constant-velocity path from the last observed displacement (``cv``'s
+    velocity), world metres."""
     positions = history.positions
-    step = history.timestamps[-1] - history.timestamps[-2]
-    velocity = (positions[:, -1] - positions[:, -2]) / step
+    velocity = velocities(positions[:, -2:], history.timestamps[-2:])[:, 0]
     return positions[:, -1, None, :] + velocity[:, None, :] * history.future_timestamps[None, :,
                                                                                         None]
 
@@ -46,8 +52,7 @@ def fit_gain(predict: Callable[[History], Forecast], val: TrainingSplit,
     """The least-squares gain of mode 0's correction on ``val`` (module docstring), from
     ``predict`` run without a gain; ``clip=False`` returns it unclipped (for reports)."""
     num = den = 0.0
-    batch = _CROP_BATCH if inputs & {"crops", "keypoints"} else _BATCH
-    for history, future in val.batches(batch, inputs=inputs):
+    for history, future in val.batches(batch_size(inputs), inputs=inputs):
         anchor = cv_path(history)
         correction = predict(history).means[:, 0] - anchor
         num += float(np.sum(correction * (future - anchor)))

@@ -110,23 +110,34 @@ def save_checkpoint(directory: Path, model: nn.Module, config: Mapping[str, Any]
     atomic_json_save(dict(config), directory / CONFIG_FILE)
 
 
-def load_checkpoint(directory: Path) -> tuple[dict[str, Tensor], dict[str, Any]]:
-    """(state_dict, config) read from a folder written by :func:`save_checkpoint`; the
-    weights are loaded with ``weights_only=True``, on the CPU."""
-    directory = Path(directory)
-    config_path, model_path = directory / CONFIG_FILE, directory / MODEL_FILE
-    for path in (config_path, model_path):
-        if not path.is_file():
-            raise CheckpointError(f"{path} is missing; train the predictor again")
+def saved_config(directory: Path) -> dict[str, Any]:
+    """The ``config.json`` payload of a checkpoint folder (predictor, format, options under
+    ``"config"``, grid, training, calibration), without reading the weights."""
+    config_path = Path(directory) / CONFIG_FILE
+    if not config_path.is_file():
+        raise CheckpointError(f"{config_path} is missing; train the predictor again")
     try:
         config = json.loads(config_path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise CheckpointError(f"{config_path}: not valid JSON ({exc}); train again") from None
+    if not isinstance(config, dict):
+        raise CheckpointError(f"{directory}: not a pedbench checkpoint; train again")
+    return config
+
+
+def load_checkpoint(directory: Path) -> tuple[dict[str, Tensor], dict[str, Any]]:
+    """(state_dict, config) read from a folder written by :func:`save_checkpoint`; the
+    weights are loaded with ``weights_only=True``, on the CPU."""
+    directory = Path(directory)
+    model_path = directory / MODEL_FILE
+    config = saved_config(directory)
+    if not model_path.is_file():
+        raise CheckpointError(f"{model_path} is missing; train the predictor again")
     try:
         state = torch.load(model_path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises several types for a damaged file
         raise CheckpointError(f"{model_path}: unreadable ({exc}); train again") from None
-    if not isinstance(state, dict) or not isinstance(config, dict):
+    if not isinstance(state, dict):
         raise CheckpointError(f"{directory}: not a pedbench checkpoint; train again")
     return state, config
 
