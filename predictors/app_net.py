@@ -72,7 +72,7 @@ Training has up to four stages, in one ``fit``, each resumable from its own subf
    decided much of the result (perf/RESULTS.md, "app_net stage 3 chosen on val": stage-3
    seeds alone moved the full-set NLL at 1 s from +0.015 to +0.055 against ``dipa``).
 4. **End-to-end fine-tuning** (``finetune_epochs``, default 2): the CNN and the appearance
-   branch together, with DiPA's loss, at ``finetune_lr_scale`` (0.3) of stage 3's learning
+   branch together, with DiPA's loss, at ``finetune_lr_scale`` (0.6) of stage 3's learning
    rate, the CNN's BatchNorm statistics held at stage 1's (:attr:`CropEncoder.hold_batch_norm`);
    after a warm start the DiPA part keeps stage 3's ``trajectory_lr_scale`` (frozen by
    default), the moving average is validated and kept, and stage 3's weights stay unless
@@ -188,7 +188,7 @@ class AppNetOptions(AppearanceOptions):
     appearance_lr_scale: float = 0.5
     appearance_average: float = 0.998
     finetune_epochs: int = 2
-    finetune_lr_scale: float = 0.3
+    finetune_lr_scale: float = 0.6
     windows_per_group: int = 16
     pretrained: str | None = None
 
