@@ -7,8 +7,9 @@ existing checkpoints: the CNN from the ``pose/resume.pt`` of an app_net checkpoi
 (``--dipa``; it is exactly what stage 2 trains with the same seed and data). It then runs
 stage 3 with the options given, predicts the test split and prints app_net − dipa per
 evaluation set, metric and horizon against the per-instance values of that dipa's record
-(``--record``: its ``.instances.npz``), with paired bootstrap intervals (300 resamples;
-``*`` the interval lies below zero, ``!`` above).
+(``--record``: its ``.instances.npz``), with paired bootstrap intervals (``pedbench
+compare``'s resamples and seed, so that a borderline cell's marker agrees with it; ``*`` the
+interval lies below zero, ``!`` above).
 
     python perf/app_net_stage3.py --dataset /tmp/v3/datasets/synthetic \\
         --donor /tmp/v3/ckpt_final --dipa /tmp/v3/checkpoints/synthetic-8ce620bb7f28/dipa \\
@@ -41,7 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import predictors.app_net as app_net  # noqa: E402
 import predictors.dipa as dipa_module  # noqa: E402
-from benchmark import metrics, runner  # noqa: E402
+from benchmark import compare, metrics, runner  # noqa: E402
 from benchmark.data.format import open_dataset  # noqa: E402
 from benchmark.data.nuscenes.assemble import in_cue_window  # noqa: E402
 from benchmark.data.nuscenes.builder import initiations  # noqa: E402
@@ -150,7 +151,8 @@ def _print_row(label: str, subset: str, ours: dict[str, list[np.ndarray]],
     for metric in METRICS:
         values = []
         for a, b in zip(ours[metric], theirs[metric], strict=True):
-            diff, low, high = metrics.paired_bootstrap(metric, a, b, resamples=300)
+            diff, low, high = metrics.paired_bootstrap(metric, a, b, resamples=compare.RESAMPLES,
+                                                       seed=compare.SEED)
             values.append(f"{diff:+.3f}{'*' if high < 0 else '!' if low > 0 else ' '}")
         cells.append(f"{metric} " + " ".join(values))
     print(f"{label} {subset:15s} " + " | ".join(cells), flush=True)
