@@ -81,7 +81,9 @@ Training has up to four stages, in one ``fit``, each resumable from its own subf
    (perf/RESULTS.md, "app_net stage 4"): at the full learning rate, without the average,
    without keeping stage 3's weights and with the BatchNorm statistics following stage 4's
    batches, one epoch undid most of stage 3's gain on val; with the statistics following,
-   neither epoch beat stage 3 even at a tenth of its rate.
+   neither epoch beat stage 3 even at a tenth of its rate. The rate was chosen on val
+   (perf/RESULTS.md, "app_net stage 4's rate and length"): 0.6 over 0.3 and over a third
+   epoch at 0.3.
 
 With ``image_input=features pose_epochs=0`` stage 3 runs on a randomly initialised CNN and
 stage 4 is the only one that teaches the CNN, as the paper describes; it needs no keypoints
