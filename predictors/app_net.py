@@ -154,8 +154,11 @@ APP_NET_DEFAULTS: dict[str, Any] = {}
 
 @dataclass(frozen=True)
 class AppNetOptions(AppearanceOptions):
-    """``image_crop``: centre fraction of each crop the CNN sees; ``image_size``: side it is
-    resized to (pixels); ``image_input``: what the temporal convolutions get per frame,
+    """``image_crop``: centre fraction of each crop's height the CNN sees; ``image_size``:
+    the height it is resized to (pixels); ``image_crop_width``, ``image_width``: the same
+    across (None: ``image_crop`` and ``image_size``, a square; a standing person is about
+    half as wide as tall, so a narrower view gives the CNN more pixels of the body at the
+    same cost); ``image_input``: what the temporal convolutions get per frame,
     ``features`` (a learnt projection of the CNN's 576 features, the default) or
     ``keypoints`` (the pose head's 40 standardised pose targets; needs ``pose_epochs`` ≥ 1);
     ``image_features``: per-frame encoding after that projection; ``pose_epochs``: epochs
@@ -179,6 +182,8 @@ class AppNetOptions(AppearanceOptions):
 
     image_crop: float = 0.6
     image_size: int = 40
+    image_crop_width: float | None = None
+    image_width: int | None = None
     image_input: str = "features"
     image_features: int = 32
     pose_epochs: int = 6
@@ -200,7 +205,9 @@ class CropEncoder(nn.Module):
     per-frame features (the remaining inputs are passed through)."""
 
     def __init__(self, image_crop: float, image_size: int, features: int,
-                 pretrained: str | None, image_input: str = "features") -> None:
+                 pretrained: str | None, image_input: str = "features",
+                 image_crop_width: float | None = None, image_width: int | None = None
+                 ) -> None:
         super().__init__()
         self.cnn = MobileNetV3Small(num_classes=None)
         if pretrained:
@@ -220,6 +227,8 @@ class CropEncoder(nn.Module):
         self.project = None if self.keypoints else nn.Linear(FEATURES, features)
         self.channels = KEYPOINT_CHANNELS if self.keypoints else features
         self.image_crop, self.image_size = image_crop, image_size
+        self.image_crop_width = image_crop if image_crop_width is None else image_crop_width
+        self.image_width = image_size if image_width is None else image_width
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1),
                              persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1),
@@ -251,17 +260,22 @@ class CropEncoder(nn.Module):
 
     def cnn_features(self, crops: Tensor) -> Tensor:
         """(U, S, S, 3) uint8 -> (U, 576) pooled MobileNetV3-Small features."""
+        return self.cnn.features_vector(self.view(crops))
+
+    def view(self, crops: Tensor) -> Tensor:
+        """(U, S, S, 3) uint8 -> (U, 3, image_size, image_width) what the CNN sees: the
+        centre window, resized, normalised, channels last."""
         side = crops.shape[1]
-        keep = max(1, round(side * self.image_crop))
-        start = (side - keep) // 2
-        crops = crops[:, start : start + keep, start : start + keep]
+        tall = max(1, round(side * self.image_crop))
+        wide = max(1, round(side * self.image_crop_width))
+        top, left = (side - tall) // 2, (side - wide) // 2
+        crops = crops[:, top : top + tall, left : left + wide]
         x = crops.permute(0, 3, 1, 2).float().div_(255.0)
-        if x.shape[-1] != self.image_size:
-            x = functional.interpolate(x, size=(self.image_size, self.image_size),
-                                       mode="area" if x.shape[-1] > self.image_size
-                                       else "bilinear")
-        x = ((x - self.mean) / self.std).contiguous(memory_format=torch.channels_last)
-        return self.cnn.features_vector(x)
+        size = (self.image_size, self.image_width)
+        if x.shape[-2:] != size:
+            shrink = x.shape[-2] >= size[0] and x.shape[-1] >= size[1]
+            x = functional.interpolate(x, size=size, mode="area" if shrink else "bilinear")
+        return ((x - self.mean) / self.std).contiguous(memory_format=torch.channels_last)
 
     def forward(self, crops: Tensor, index: Tensor, *rest: Tensor
                 ) -> tuple[Tensor, tuple[Tensor, ...]]:
@@ -344,7 +358,10 @@ class AppNet(AppearancePredictor):
                  **options: Any) -> None:
         super().__init__(device=device, threads=threads or os.cpu_count() or 1,
                          **{**APP_NET_DEFAULTS, **options})
-        for name in ("image_crop", "finetune_lr_scale", "appearance_lr_scale"):
+        for name in ("image_crop", "image_crop_width", "finetune_lr_scale",
+                     "appearance_lr_scale"):
+            if getattr(self.options, name) is None:
+                continue
             if not 0.0 < getattr(self.options, name) <= 1.0:
                 raise ConfigError(f"predictor {self.name!r}: option {name}="
                                   f"{getattr(self.options, name)!r} must be in (0, 1]")
@@ -370,7 +387,7 @@ class AppNet(AppearancePredictor):
     def build_network(self, grid: TimeGrid) -> AppearanceNetwork:
         o = self.options
         encoder = CropEncoder(o.image_crop, o.image_size, o.image_features, o.pretrained,
-                              o.image_input)
+                              o.image_input, o.image_crop_width, o.image_width)
         return AppearanceNetwork(self.settings, grid, encoder.channels, o, encoder)
 
     def frame_inputs(self, history: History, agent: AgentFrames) -> tuple[Tensor, ...]:
@@ -494,7 +511,8 @@ class AppNet(AppearancePredictor):
             # Estimator f learns from the other folds' pedestrians and encodes fold f's.
             own = encoder if f == 0 else CropEncoder(o.image_crop, o.image_size,
                                                      o.image_features, o.pretrained,
-                                                     o.image_input).to(self.device)
+                                                     o.image_input, o.image_crop_width,
+                                                     o.image_width).to(self.device)
             keep = fold != f if folds > 1 else np.ones(len(rows), bool)
             name = "pose" if folds == 1 else f"pose{f + 1}"
             summaries[name] = train_model(

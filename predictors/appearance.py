@@ -91,7 +91,7 @@ def split_options(options: Mapping[str, Any], extra: type, predictor: str
         value = getattr(own, name)
         # Counts of epochs may be 0 (a stage left out); sizes must be positive.
         lowest = 0 if name.endswith("_epochs") else 1
-        if field.type == "int" and value < lowest:
+        if field.type in ("int", "int | None") and value is not None and value < lowest:
             raise ConfigError(f"predictor {predictor!r}: option {name}={value!r} must be at "
                               f"least {lowest}")
     return dipa, own
@@ -102,6 +102,10 @@ def _coerce_any(predictor: str, name: str, value: Any, kind: str) -> Any:
         if value is None or isinstance(value, str):
             return value
         raise ConfigError(f"predictor {predictor!r}: option {name} needs a string")
+    if kind.endswith(" | None"):  # an optional number: None (or "none") keeps the default
+        if value is None or (isinstance(value, str) and value.lower() == "none"):
+            return None
+        kind = kind.removesuffix(" | None")
     return _coerce(predictor, name, value, kind)
 
 

@@ -324,6 +324,13 @@ def test_options_are_checked() -> None:
         AppPose(views="maybe")
     with pytest.raises(ConfigError, match="image_crop=1.5 must be in"):
         AppNet(image_crop=1.5)
+    with pytest.raises(ConfigError, match="image_crop_width=0.0 must be in"):
+        AppNet(image_crop_width="0")
+    with pytest.raises(ConfigError, match="image_width=0 must be at least 1"):
+        AppNet(image_width=0)
+    with pytest.raises(ConfigError, match="option image_width needs an int"):
+        AppNet(image_width="wide")
+    assert AppNet(image_width="none").options.image_width is None
     with pytest.raises(ConfigError, match=r"trajectory_lr_scale=-0.1 must be in \[0, 1\]"):
         AppNet(trajectory_lr_scale=-0.1)
     with pytest.raises(ConfigError, match=r"appearance_lr_scale=0.0 must be in \(0, 1\]"):
@@ -421,6 +428,23 @@ def test_an_interrupted_app_net_training_resumes_to_the_same_weights(
     assert ours.keys() == theirs.keys()
     for key in ours:
         torch.testing.assert_close(ours[key], theirs[key], rtol=0, atol=0)
+
+
+def test_the_crop_encoder_sees_the_centre_window_it_is_given() -> None:
+    """image_crop / image_crop_width cut the centre window (height, width) and image_size /
+    image_width give the size the CNN sees; without the width options it is a square."""
+    crops = torch.zeros((1, 96, 96, 3), dtype=torch.uint8)
+    crops[:, 24:72, 32:64] = 255  # the centre 0.5 of the height and a third of the width
+    encoder = app_net_module.CropEncoder(0.5, 16, 8, None, image_crop_width=1 / 3,
+                                         image_width=8)
+    seen = encoder.view(crops)
+    assert seen.shape == (1, 3, 16, 8)
+    white = (1.0 - encoder.mean) / encoder.std
+    torch.testing.assert_close(seen, white.expand(1, 3, 16, 8))
+    square = app_net_module.CropEncoder(0.5, 16, 8, None).view(crops)
+    assert square.shape == (1, 3, 16, 16)
+    assert square[0, 0, :, 0].lt(0).all() and square[0, 0, :, 8].gt(0).all()
+    assert encoder.eval().cnn_features(crops).shape == (1, 576)
 
 
 def test_a_held_crop_encoder_trains_with_its_batch_norm_statistics_fixed() -> None:
