@@ -58,22 +58,41 @@ def fitted_scale(val: tuple[np.ndarray, ...], step: int) -> float:
 
 def trained(checkpoint: Path):
     """The predictor a checkpoint folder was trained as, created with its saved options and
-    loaded from it."""
+    loaded from it (also used by ``perf/gain_covariance.py`` and
+    ``perf/initiation_starts.py``)."""
     saved = saved_config(checkpoint)
     _, predictor = registry.create(str(saved.get("predictor")), saved.get("config", {}))
     if not hasattr(predictor, "load"):
-        raise SystemExit(f"covariance_scale.py: {checkpoint}: predictor "
-                         f"{saved.get('predictor')!r} has no trained mixture to scale")
+        raise PedbenchError(f"{checkpoint}: predictor {saved.get('predictor')!r} has no "
+                            "trained mixture")
     predictor.load(checkpoint)
     return predictor
 
 
-def rows(dataset_path: str, checkpoint: Path) -> list[str]:
+def with_val_and_test(dataset_path: str):
+    """The dataset at ``dataset_path``; a :class:`PedbenchError` if its val or test split is
+    empty (nothing to fit on or to score)."""
     dataset = open_dataset(dataset_path)
     empty = [s for s in ("val", "test") if len(dataset.split(s)) == 0]
     if empty:
-        raise SystemExit(f"covariance_scale.py: dataset {dataset.name!r} has an empty "
-                         f"{empty[0]} split: nothing to fit or score a scale on")
+        raise PedbenchError(f"dataset {dataset.name!r} has an empty {empty[0]} split: "
+                            "nothing to fit on or to score")
+    return dataset
+
+
+def checkpoint_pairs(description: str) -> list[tuple[str, Path]]:
+    """(dataset, checkpoint) pairs from repeated ``--dataset D --checkpoint DIR`` arguments."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--dataset", action="append", required=True)
+    parser.add_argument("--checkpoint", action="append", type=Path, required=True)
+    args = parser.parse_args()
+    if len(args.dataset) != len(args.checkpoint):
+        parser.error("give one --checkpoint per --dataset")
+    return list(zip(args.dataset, args.checkpoint, strict=True))
+
+
+def rows(dataset_path: str, checkpoint: Path) -> list[str]:
+    dataset = with_val_and_test(dataset_path)
     predictor = trained(checkpoint)
     val, test = (forecasts(predictor, dataset.split(s)) for s in ("val", "test"))
     out = []
@@ -87,14 +106,7 @@ def rows(dataset_path: str, checkpoint: Path) -> list[str]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--dataset", action="append", required=True)
-    parser.add_argument("--checkpoint", action="append", type=Path, required=True)
-    args = parser.parse_args()
-    if len(args.dataset) != len(args.checkpoint):
-        parser.error("give one --checkpoint per --dataset")
-    table = [row for pair in zip(args.dataset, args.checkpoint, strict=True)
-             for row in rows(*pair)]
+    table = [row for pair in checkpoint_pairs(__doc__.splitlines()[0]) for row in rows(*pair)]
     print("| predictor | dataset | horizon (s) | s on val | val NLL before → after "
           "| test NLL before → after |\n|---|---|---:|---:|---|---|")
     print("\n".join(table))

@@ -23,7 +23,6 @@ The checkpoint's ``config.json`` names its predictor and options, as in
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -32,12 +31,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from covariance_scale import trained  # noqa: E402
+from covariance_scale import checkpoint_pairs, trained, with_val_and_test  # noqa: E402
 
 from benchmark import metrics  # noqa: E402
-from benchmark.data.format import open_dataset  # noqa: E402
 from benchmark.errors import PedbenchError  # noqa: E402
-from predictors.calibration import batch_size, cv_path  # noqa: E402
+from predictors.calibration import batch_size, cv_path, with_gain  # noqa: E402
 
 VARIANTS = ("fitted", "g = 1", "fitted, Σ₀ follows")
 
@@ -48,10 +46,8 @@ def variants(predictor, split, gain: float, steps: list[int]) -> dict[str, dict[
     out = {v: {"NLL": [[] for _ in steps], "predRMS": [[] for _ in steps]} for v in VARIANTS}
     for history, future in split.batches(batch_size(inputs), inputs=inputs):
         raw = predictor.predict(history)  # the predictor's mean_gain is 1 here
-        anchor = cv_path(history)
-        correction = raw.means[:, 0] - anchor  # (B, T, 2)
-        gained = np.array(raw.means, dtype=np.float64)
-        gained[:, 0] = anchor + gain * correction
+        gained = with_gain(raw, history, gain).means
+        correction = raw.means[:, 0] - cv_path(history)  # (B, T, 2)
         follows = np.array(raw.covariances, dtype=np.float64)
         follows[:, 0] += (1.0 - gain) ** 2 * correction[..., :, None] * correction[..., None, :]
         forecasts = {"fitted": (gained, raw.covariances), "g = 1": (raw.means, raw.covariances),
@@ -68,15 +64,11 @@ def variants(predictor, split, gain: float, steps: list[int]) -> dict[str, dict[
 
 
 def rows(dataset_path: str, checkpoint: Path) -> list[str]:
-    dataset = open_dataset(dataset_path)
-    empty = [s for s in ("val", "test") if len(dataset.split(s)) == 0]
-    if empty:
-        raise SystemExit(f"gain_covariance.py: dataset {dataset.name!r} has an empty "
-                         f"{empty[0]} split: nothing to score")
+    dataset = with_val_and_test(dataset_path)
     predictor = trained(checkpoint)
     if not hasattr(predictor, "mean_gain"):
-        raise SystemExit(f"gain_covariance.py: {checkpoint}: predictor {predictor.name!r} "
-                         "has no mean-mode gain")
+        raise PedbenchError(f"{checkpoint}: predictor {predictor.name!r} has no mean-mode "
+                            "gain")
     gain, predictor.mean_gain = float(predictor.mean_gain), 1.0
     steps = list(dataset.horizon_steps)
     scored = {s: variants(predictor, dataset.split(s), gain, steps) for s in ("val", "test")}
@@ -94,14 +86,7 @@ def rows(dataset_path: str, checkpoint: Path) -> list[str]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--dataset", action="append", required=True)
-    parser.add_argument("--checkpoint", action="append", type=Path, required=True)
-    args = parser.parse_args()
-    if len(args.dataset) != len(args.checkpoint):
-        parser.error("give one --checkpoint per --dataset")
-    table = [row for pair in zip(args.dataset, args.checkpoint, strict=True)
-             for row in rows(*pair)]
+    table = [row for pair in checkpoint_pairs(__doc__.splitlines()[0]) for row in rows(*pair)]
     print("| checkpoint | dataset | gain | forecast | val NLL per horizon | val predRMS "
           "| test NLL | test predRMS |\n|---|---|---:|---|---|---|---|---|")
     print("\n".join(table))
