@@ -1,0 +1,122 @@
+"""app_net with several stage-3 heads merged into one K-mode mixture: measured on val first.
+
+Stage 3 of app_net (the appearance branch on the frozen CNN's cached encodings) moves its
+val and test cue-window NLL by up to 0.2 nats between seeds (perf/RESULTS.md, "A fifth
+round"). This script trains stage 3 with each of ``--seeds`` on a fixed CNN and DiPA (the
+donor and dipa checkpoints of ``perf/app_net_stage3.py``, loaded the same way), and scores
+each trained head alone and their merge against the dipa checkpoint, on val (``val_full``,
+``val_initiation``) and on the test split's evaluation sets.
+
+The merge keeps K modes: every head starts from the same DiPA decoder and learns only the
+decoder's weights on the appearance features, so mode k of one head is mode k of another.
+Mode k of the merge is the moment-matched Gaussian of the heads' k-th modes, each weighted by
+its own mode weight (the mixture of the heads' mixtures with each mode's copies merged):
+
+    w_k = mean_h π_hk,   μ_k = Σ_h π_hk μ_hk / Σ_h π_hk,
+    Σ_k = Σ_h π_hk (Σ_hk + (μ_hk − μ_k)(μ_hk − μ_k)ᵀ) / Σ_h π_hk.
+
+    python perf/app_net_heads.py --dataset /tmp/v3/datasets/synthetic \\
+        --donor DONOR --dipa DIPA --dataroot DATAROOT --seeds 0,1,2,3 [key=value ...]
+
+Research tool: nothing in the product uses it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from app_net_stage3 import METRICS, _patch, _print_row, cue_window_rows  # noqa: E402
+
+import predictors.app_net as app_net  # noqa: E402
+import predictors.dipa as dipa_module  # noqa: E402
+from benchmark import metrics  # noqa: E402
+from benchmark.data.format import open_dataset  # noqa: E402
+from benchmark.protocol import Forecast  # noqa: E402
+
+_BATCH = 256
+
+
+def merge(forecasts: list[Forecast]) -> Forecast:
+    """The K-mode moment-matched merge of heads' forecasts (module docstring)."""
+    pi = np.stack([f.weights for f in forecasts])  # (Hd, B, K)
+    mu = np.stack([f.means for f in forecasts])  # (Hd, B, K, T, 2)
+    cov = np.stack([f.covariances for f in forecasts])  # (Hd, B, K, T, 2, 2)
+    total = pi.sum(axis=0)  # (B, K)
+    share = pi / np.maximum(total, 1e-300)[None]
+    means = np.einsum("hbk,hbktd->bktd", share, mu)
+    spread = mu - means[None]
+    covariances = np.einsum("hbk,hbktde->bktde", share,
+                            cov + spread[..., :, None] * spread[..., None, :])
+    weights = total / len(forecasts)
+    return Forecast(means=means, covariances=covariances, weights=weights / weights.sum(1,
+                                                                                     keepdims=True))
+
+
+def scores(dataset, split_name: str, heads: list, reference) -> dict[str, dict]:
+    """label -> metric -> [per-instance values at each horizon] over a split."""
+    split = dataset.split(split_name)
+    inputs = frozenset().union(*(h.inputs for h in heads))
+    steps = dataset.horizon_steps
+    parts: dict[str, list[dict]] = {}
+    for start in range(0, len(split), _BATCH):
+        rows = np.arange(start, min(start + _BATCH, len(split)))
+        history = split.history_batch(rows, inputs | reference.inputs)
+        future = split.future[rows]
+        own = [h.predict(history) for h in heads]
+        named = {f"head{i}": f for i, f in enumerate(own)}
+        named["merged"] = merge(own)
+        named["dipa"] = reference.predict(history)
+        for label, forecast in named.items():
+            parts.setdefault(label, []).append(metrics.per_instance(forecast, future, steps))
+    return {label: {m: [np.concatenate([p[m][s] for p in chunks]) for s in steps]
+                    for m in METRICS}
+            for label, chunks in parts.items()}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--dataset", required=True, type=Path)
+    parser.add_argument("--donor", required=True, type=Path)
+    parser.add_argument("--dipa", required=True, type=Path)
+    parser.add_argument("--dataroot", required=True, type=Path)
+    parser.add_argument("--seeds", default="0,1,2,3")
+    parser.add_argument("--label", default="heads")
+    parser.add_argument("options", nargs="*", help="app_net options, key=value")
+    args = parser.parse_args()
+    options = dict(o.split("=", 1) for o in args.options)
+    seeds = [int(s) for s in args.seeds.split(",")]
+    _patch(args.donor, args.dipa)
+    dataset = open_dataset(args.dataset)
+    heads = []
+    for seed in seeds:
+        began = time.perf_counter()
+        head = app_net.AppNet(**options)
+        head.fit(dataset.split("train"), dataset.split("val"), seed=seed, progress=False)
+        heads.append(head)
+        print(f"head seed {seed}: {time.perf_counter() - began:.0f} s, gain "
+              f"{head.mean_gain:.3f}", flush=True)
+    reference = dipa_module.DiPA()
+    reference.load(args.dipa)
+    sets = {"val_full": ("val", None),
+            "val_initiation": ("val", cue_window_rows(dataset, "val", args.dataroot))}
+    sets.update({name: ("test", dataset.evaluation_rows(name))
+                 for name in dataset.evaluation_sets})
+    by_split = {s: scores(dataset, s, heads, reference) for s in ("val", "test")}
+    for subset, (split_name, rows) in sets.items():
+        table = by_split[split_name]
+        pick = slice(None) if rows is None else rows
+        theirs = {m: [v[pick] for v in table["dipa"][m]] for m in METRICS}
+        for label in [k for k in table if k != "dipa"]:
+            ours = {m: [v[pick] for v in table[label][m]] for m in METRICS}
+            _print_row(f"{args.label} {label}", subset, ours, theirs)
+
+
+if __name__ == "__main__":
+    main()
