@@ -173,7 +173,9 @@ class AppNetOptions(AppearanceOptions):
     the decoder's weights on the appearance features); ``appearance_lr_scale``: stage 3's
     learning rate after the warm start, as a fraction of ``learning_rate``;
     ``appearance_average``: stages 3 and 4 validate and keep a moving average of their
-    weights with this decay per step (0: the weights themselves);
+    weights with this decay per step (0: the weights themselves); ``appearance_patience``:
+    stage 3's early-stopping patience after a warm start (None: DiPA's ``patience``; without
+    a warm start stage 3 trains DiPA too and always uses DiPA's);
     ``finetune_epochs``: epochs of end-to-end
     training after the frozen-CNN stage (0: none); ``finetune_lr_scale``: its learning rate
     as a fraction of stage 3's; ``windows_per_group``: consecutive
@@ -194,6 +196,7 @@ class AppNetOptions(AppearanceOptions):
     trajectory_lr_scale: float = 0.0
     appearance_lr_scale: float = 0.5
     appearance_average: float = 0.998
+    appearance_patience: int | None = 8
     finetune_epochs: int = 2
     finetune_lr_scale: float = 0.6
     windows_per_group: int = 16
@@ -592,6 +595,8 @@ class AppNet(AppearancePredictor):
             objective = MixtureObjective(replace(self.settings.schedule(), nll_ramp_epochs=0))
             options = replace(options, learning_rate=options.learning_rate
                               * self.options.appearance_lr_scale)
+            if self.options.appearance_patience is not None:
+                options = replace(options, patience=self.options.appearance_patience)
         return train_model(model, objective, cached(train, True), cached(val, False),
                            options, seed=seed,
                            key={**key, "stage": "frozen"}, workdir=workdir,

@@ -506,6 +506,36 @@ def test_fine_tuning_holds_batch_norm_and_keeps_stage_3_unless_val_improves(
     assert seen["lr"] == pytest.approx(1e-4)
 
 
+@pytest.mark.parametrize(("options", "frozen", "dipa"), [
+    ({}, 8, 20),  # the default: stage 3 stops 8 epochs after its best
+    ({"appearance_patience": 2, "patience": 5}, 2, 5),
+    ({"appearance_patience": "none", "patience": 5}, 5, 5),  # none: DiPA's
+    ({"warm_start": False, "patience": 5}, 5, None),  # stage 3 trains DiPA too
+])
+def test_stage_3_stops_with_its_own_patience_after_a_warm_start(
+    cue: Dataset, monkeypatch: pytest.MonkeyPatch, options: dict, frozen: int,
+    dipa: int | None
+) -> None:
+    seen: dict[str, int] = {}
+    original = app_net_module.train_model
+
+    def spy(model, objective, train, val, options, **kwargs):
+        seen[kwargs["key"]["stage"]] = options.patience
+        return original(model, objective, train, val, options, **kwargs)
+
+    def dipa_fit(self, train, val, **kwargs):
+        seen["trajectory"] = self.settings.patience
+        return original_fit(self, train, val, **kwargs)
+
+    original_fit = app_net_module.DiPA.fit
+    monkeypatch.setattr(app_net_module, "train_model", spy)
+    monkeypatch.setattr(app_net_module.DiPA, "fit", dipa_fit)
+    _fitted(AppNet(threads=1, epochs=1, pose_epochs=0, image_size=16, batch_size=64,
+                   finetune_epochs=0, **options), cue, rows=128)
+    assert seen["frozen"] == frozen
+    assert seen.get("trajectory") == dipa
+
+
 def test_app_pose_on_a_dataset_without_keypoints_names_the_command(tmp_path: Path) -> None:
     from benchmark.runner import RunConfig, SkipPredictor, prepare
     from tests.helpers import write_tiny_dataset
