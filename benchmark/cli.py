@@ -76,7 +76,7 @@ def _run_names(args: argparse.Namespace) -> list[str]:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from benchmark import report, runner
+    from benchmark import runner
     from benchmark.data.catalog import resolve_dataset
 
     names = _run_names(args)
@@ -90,23 +90,57 @@ def cmd_run(args: argparse.Namespace) -> int:
         progress=not args.no_progress, builtin_only=args.builtin_only,
     )
     dataset = resolve_dataset(args.dataset, progress=base.progress)
-    failures = 0
-    for name in names:
-        cfg = replace(base, predictor=name)
+    if len(names) == 1:
         try:
-            outcome = runner.run(cfg, dataset)
+            outcome = runner.run(base, dataset)
         except runner.SkipPredictor as exc:
-            print(f"pedbench: skipping {name}: {exc}", file=sys.stderr)
-            continue
-        except PedbenchError as exc:
-            if len(names) == 1:
-                raise
-            failures += 1
-            print(f"pedbench: error: {name}: {exc}", file=sys.stderr)
-            continue
-        print(report.run_table(outcome.record, intervals=not args.no_intervals))
-        print(f"record: {outcome.path}\n")
+            print(f"pedbench: skipping {names[0]}: {exc}", file=sys.stderr)
+            return 0
+        _print_run(outcome.record, outcome.path, args)
+        return 0
+    # Several predictors: each in a fresh process, so that none runs in the memory and
+    # library state an earlier one left (app_pose trained about a fifth slower after
+    # app_net in the same process than alone; perf/RESULTS.md) and each one's memory is
+    # returned when it ends.
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from benchmark.results import read_record
+
+    failures = 0
+    with ProcessPoolExecutor(max_workers=1, max_tasks_per_child=1,
+                             mp_context=multiprocessing.get_context("spawn")) as pool:
+        for name in names:
+            cfg = replace(base, predictor=name, dataset=dataset.path)
+            status, detail = pool.submit(_run_one, cfg).result()
+            if status == "skip":
+                print(f"pedbench: skipping {name}: {detail}", file=sys.stderr)
+            elif status == "error":
+                failures += 1
+                print(f"pedbench: error: {name}: {detail}", file=sys.stderr)
+            else:
+                _print_run(read_record(Path(detail)), Path(detail), args)
     return 1 if failures else 0
+
+
+def _run_one(cfg: Any) -> tuple[str, str]:
+    """One predictor's run in a worker process: ("ok", record path), ("skip", reason) or
+    ("error", message)."""
+    from benchmark import runner
+
+    try:
+        return "ok", str(runner.run(cfg).path)
+    except runner.SkipPredictor as exc:
+        return "skip", str(exc)
+    except PedbenchError as exc:
+        return "error", str(exc)
+
+
+def _print_run(record: Any, path: Path, args: argparse.Namespace) -> None:
+    from benchmark import report
+
+    print(report.run_table(record, intervals=not args.no_intervals))
+    print(f"record: {path}\n", flush=True)
 
 
 def cmd_train(args: argparse.Namespace) -> int:

@@ -57,6 +57,27 @@ def test_run_compare_and_leaderboard(capsys, dataset, tmp_path):
     assert b"| RMS | cv |" in first["LEADERBOARD.md"]
 
 
+def test_several_predictors_run_each_in_a_fresh_process(capsys, dataset, tmp_path,
+                                                          monkeypatch):
+    """With more than one predictor nothing runs in this process: each predictor gets a
+    fresh one (the parent's runner.run is broken here and never called); a predictor the
+    dataset cannot feed is skipped with one line, and the others still run."""
+    from benchmark import runner
+
+    def broken(*args, **kwargs):
+        raise AssertionError("ran in the parent process")
+
+    monkeypatch.setattr(runner, "run", broken)
+    results = tmp_path / "results"
+    code, out, err = _main(capsys, "run", "--predictor", "cv", "--predictor", "app_pose",
+                           "--predictor", "da", "--dataset", str(dataset),
+                           "--results", str(results))
+    assert code == 0, err
+    assert out.count("Full 1 s") == 2
+    assert "pedbench: skipping app_pose:" in err
+    assert sorted(p.name for p in (results / "tiny").glob("*.json")) == ["cv.json", "da.json"]
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
