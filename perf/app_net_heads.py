@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +39,7 @@ import predictors.app_net as app_net  # noqa: E402
 import predictors.dipa as dipa_module  # noqa: E402
 from benchmark import metrics  # noqa: E402
 from benchmark.data.format import open_dataset  # noqa: E402
+from benchmark.errors import PedbenchError  # noqa: E402
 from benchmark.protocol import Forecast  # noqa: E402
 
 _BATCH = 256
@@ -90,9 +92,27 @@ def main() -> None:
     parser.add_argument("--label", default="heads")
     parser.add_argument("options", nargs="*", help="app_net options, key=value")
     args = parser.parse_args()
+    bad = [o for o in args.options if "=" not in o]
+    if bad:
+        parser.error(f"options are key=value; got {', '.join(bad)}")
     options = dict(o.split("=", 1) for o in args.options)
-    seeds = [int(s) for s in args.seeds.split(",")]
+    try:
+        seeds = [int(s) for s in args.seeds.split(",")]
+    except ValueError:
+        parser.error(f"--seeds takes comma-separated integers; got {args.seeds!r}")
+    if len(seeds) < 2 or len(set(seeds)) != len(seeds):
+        parser.error(f"--seeds needs at least two different seeds to merge; got {args.seeds!r}")
+    for folder in (args.dataset, args.donor, args.dipa, args.dataroot):
+        if not folder.is_dir():
+            parser.error(f"{folder}: no such folder")
     _patch(args.donor, args.dipa)
+    try:
+        _run(args, options, seeds)
+    except PedbenchError as exc:
+        raise SystemExit(f"app_net_heads.py: {exc}") from None
+
+
+def _run(args: argparse.Namespace, options: dict[str, str], seeds: list[int]) -> None:
     dataset = open_dataset(args.dataset)
     heads = []
     for seed in seeds:
@@ -102,7 +122,8 @@ def main() -> None:
         heads.append(head)
         print(f"head seed {seed}: {time.perf_counter() - began:.0f} s, gain "
               f"{head.mean_gain:.3f}", flush=True)
-    reference = dipa_module.DiPA()
+    # The dipa checkpoint is what stage 2 loaded: DiPA with the heads' own DiPA settings.
+    reference = dipa_module.DiPA(**asdict(heads[0].settings))
     reference.load(args.dipa)
     sets = {"val_full": ("val", None),
             "val_initiation": ("val", cue_window_rows(dataset, "val", args.dataroot))}
@@ -111,6 +132,9 @@ def main() -> None:
     by_split = {s: scores(dataset, s, heads, reference) for s in ("val", "test")}
     for subset, (split_name, rows) in sets.items():
         table = by_split[split_name]
+        if rows is not None and len(rows) == 0:
+            print(f"{args.label} {subset:15s} empty (n = 0)", flush=True)
+            continue
         pick = slice(None) if rows is None else rows
         theirs = {m: [v[pick] for v in table["dipa"][m]] for m in METRICS}
         for label in [k for k in table if k != "dipa"]:
