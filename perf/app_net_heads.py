@@ -33,7 +33,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from app_net_stage3 import METRICS, _patch, _print_row, cue_window_rows  # noqa: E402
+from app_net_stage3 import (  # noqa: E402
+    METRICS,
+    _patch,
+    _print_row,
+    app_net_options,
+    cue_window_rows,
+    fixed_stages_parser,
+)
 
 import predictors.app_net as app_net  # noqa: E402
 import predictors.dipa as dipa_module  # noqa: E402
@@ -57,8 +64,8 @@ def merge(forecasts: list[Forecast]) -> Forecast:
     covariances = np.einsum("hbk,hbktde->bktde", share,
                             cov + spread[..., :, None] * spread[..., None, :])
     weights = total / len(forecasts)
-    return Forecast(means=means, covariances=covariances, weights=weights / weights.sum(1,
-                                                                                     keepdims=True))
+    weights /= weights.sum(axis=1, keepdims=True)  # each head's rows sum to 1 up to rounding
+    return Forecast(means=means, covariances=covariances, weights=weights)
 
 
 def scores(dataset, split_name: str, heads: list, reference) -> dict[str, dict]:
@@ -83,19 +90,12 @@ def scores(dataset, split_name: str, heads: list, reference) -> dict[str, dict]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--dataset", required=True, type=Path)
-    parser.add_argument("--donor", required=True, type=Path)
-    parser.add_argument("--dipa", required=True, type=Path)
+    parser = fixed_stages_parser(__doc__.splitlines()[0])
     parser.add_argument("--dataroot", required=True, type=Path)
     parser.add_argument("--seeds", default="0,1,2,3")
     parser.add_argument("--label", default="heads")
-    parser.add_argument("options", nargs="*", help="app_net options, key=value")
     args = parser.parse_args()
-    bad = [o for o in args.options if "=" not in o]
-    if bad:
-        parser.error(f"options are key=value; got {', '.join(bad)}")
-    options = dict(o.split("=", 1) for o in args.options)
+    options = app_net_options(parser, args)
     try:
         seeds = [int(s) for s in args.seeds.split(",")]
     except ValueError:

@@ -97,11 +97,28 @@ def _patch(donor: Path, dipa: Path, train_donor: bool = False) -> None:
     dipa_module.DiPA.fit = dipa_from_checkpoint
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def fixed_stages_parser(description: str) -> argparse.ArgumentParser:
+    """The arguments of every script that takes stages 1 and 2 from checkpoints:
+    ``--dataset``, ``--donor``, ``--dipa`` and trailing app_net options (key=value)."""
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--dataset", required=True, type=Path)
     parser.add_argument("--donor", required=True, type=Path)
     parser.add_argument("--dipa", required=True, type=Path)
+    parser.add_argument("options", nargs="*", help="app_net options, key=value")
+    return parser
+
+
+def app_net_options(parser: argparse.ArgumentParser, args: argparse.Namespace
+                    ) -> dict[str, str]:
+    """The trailing key=value options as a dict (a usage error names any other word)."""
+    bad = [o for o in args.options if "=" not in o]
+    if bad:
+        parser.error(f"options are key=value; got {', '.join(bad)}")
+    return dict(o.split("=", 1) for o in args.options)
+
+
+def main() -> None:
+    parser = fixed_stages_parser(__doc__.splitlines()[0])
     parser.add_argument("--record", required=True, type=Path)
     parser.add_argument("--label", default="variant")
     parser.add_argument("--seed", type=int, default=0)
@@ -109,12 +126,8 @@ def main() -> None:
                         help="train the pose stage into --donor if it is not there yet")
     parser.add_argument("--dataroot", type=Path, default=None,
                         help="synthetic dataroot of the dataset: adds val rows")
-    parser.add_argument("options", nargs="*", help="app_net options, key=value")
     args = parser.parse_args()
-    bad = [o for o in args.options if "=" not in o]
-    if bad:
-        parser.error(f"options are key=value; got {', '.join(bad)}")
-    options = dict(o.split("=", 1) for o in args.options)
+    options = app_net_options(parser, args)
     _patch(args.donor, args.dipa, args.train_donor)
     dataset = open_dataset(args.dataset)
     try:
