@@ -99,9 +99,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         _print_run(outcome.record, outcome.path, args)
         return 0
     # Several predictors: each in a fresh process, so that none runs in the memory and
-    # library state an earlier one left (app_pose trained about a fifth slower after
-    # app_net in the same process than alone; perf/RESULTS.md) and each one's memory is
-    # returned when it ends.
+    # library state an earlier one left (after app_net's training in the same process
+    # app_pose trained in 302.7 s, after only its evaluation in 227.3 s; perf/RESULTS.md)
+    # and each one's memory is returned when it ends.
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
