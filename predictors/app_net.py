@@ -85,6 +85,17 @@ Training has up to four stages, in one ``fit``, each resumable from its own subf
    (perf/RESULTS.md, "app_net stage 4's rate and length"): 0.6 over 0.3 and over a third
    epoch at 0.3.
 
+**Several heads** (``appearance_heads`` = K > 1): stage 3 trains K appearance branches
+(heads) on the one table of cached encodings, head h with seed ``seed + h``, each exactly as
+the one-head network trains its own (head 0 *is* that network until stage 4); stage 4 then
+fine-tunes the one CNN with all heads at once, on the mean of the heads' losses
+(:class:`HeadsObjective`), validating their merge. Every head starts from the same DiPA,
+whose weights stay frozen but for the decoder's on the appearance features, so mode k of
+one head is mode k of another: the forecast merges the heads' mixtures mode by mode into
+one mixture of ``modes`` modes (:func:`predictors.layers.merge_mixtures`), and the
+mean mode's gain is fitted once on it. Stage 3's seed moves the cue-window NLL by up to 0.2
+nats (perf/RESULTS.md, "A fifth round"); the merge averages that out.
+
 With ``image_input=features pose_epochs=0`` stage 3 runs on a randomly initialised CNN and
 stage 4 is the only one that teaches the CNN, as the paper describes; it needs no keypoints
 in the dataset.
@@ -128,6 +139,7 @@ from predictors.appearance import (
 )
 from predictors.checkpoints import TimeGrid
 from predictors.dipa import AgentFrames, ConfigError, DiPA, MixtureObjective
+from predictors.layers import MixtureOutput, merge_mixtures
 from predictors.mobilenet import (
     FEATURES,
     IMAGENET_MEAN,
@@ -176,6 +188,10 @@ class AppNetOptions(AppearanceOptions):
     weights with this decay per step (0: the weights themselves); ``appearance_patience``:
     stage 3's early-stopping patience after a warm start (None: DiPA's ``patience``; without
     a warm start stage 3 trains DiPA too and always uses DiPA's);
+    ``appearance_heads``: stage-3 heads trained on the one CNN, with seeds ``seed``,
+    ``seed + 1``, …, fine-tuned together in stage 4 and merged mode by mode into one
+    K-mode mixture (:class:`MergedHeads`; 1: one head, the network of the paper; more
+    need ``warm_start``, which makes mode k of every head the same mode);
     ``finetune_epochs``: epochs of end-to-end
     training after the frozen-CNN stage (0: none); ``finetune_lr_scale``: its learning rate
     as a fraction of stage 3's; ``windows_per_group``: consecutive
@@ -197,6 +213,7 @@ class AppNetOptions(AppearanceOptions):
     appearance_lr_scale: float = 0.5
     appearance_average: float = 0.998
     appearance_patience: int | None = 8
+    appearance_heads: int = 4
     finetune_epochs: int = 2
     finetune_lr_scale: float = 0.6
     windows_per_group: int = 16
@@ -288,6 +305,81 @@ class CropEncoder(nn.Module):
             encoded = torch.cat([self.encode(crops[i : i + _ENCODE_CHUNK])
                                  for i in range(0, len(crops), _ENCODE_CHUNK)])
         return encoded[index], rest
+
+
+class MergedHeads(nn.Module):
+    """Several appearance networks (heads) on one CNN, their mixtures merged mode by mode
+    (:func:`predictors.layers.merge_mixtures`).
+
+    Head 0 owns the CNN and the pose head; every other head borrows them (they are plain
+    attributes of its crop encoder, not registered modules), so the weights are saved,
+    moved and trained once. Each head keeps its own projection, appearance branch and DiPA
+    (after the warm start the same DiPA but for the decoder's weights on the appearance
+    features). ``forward`` takes the inputs of one :class:`AppearanceNetwork` and returns
+    the merged mixture; :meth:`head_outputs` the heads' own.
+    """
+
+    def __init__(self, heads: list[AppearanceNetwork]) -> None:
+        super().__init__()
+        self.heads = nn.ModuleList(heads)
+        owner = heads[0].frame_encoder
+        for head in heads[1:]:
+            for name in ("cnn", "pose_head"):
+                delattr(head.frame_encoder, name)
+                object.__setattr__(head.frame_encoder, name, getattr(owner, name))
+
+    @property
+    def frame_encoder(self) -> CropEncoder:
+        """Head 0's crop encoder: the CNN and pose head every head uses."""
+        return self.heads[0].frame_encoder
+
+    @property
+    def dipa_lr_scale(self) -> float:
+        return self.heads[0].dipa_lr_scale
+
+    @dipa_lr_scale.setter
+    def dipa_lr_scale(self, value: float) -> None:
+        for head in self.heads:
+            head.dipa_lr_scale = value
+
+    def optimizer_groups(self) -> list[dict]:
+        """Every head's groups, each shared parameter (the CNN) in the first one only."""
+        seen: set[int] = set()
+        groups = []
+        for head in self.heads:
+            for group in head.optimizer_groups():
+                params = [p for p in group["params"] if id(p) not in seen]
+                seen.update(id(p) for p in params)
+                if params:
+                    groups.append({**group, "params": params})
+        return groups
+
+    def head_outputs(self, motion: Tensor, crops: Tensor, index: Tensor, *rest: Tensor
+                     ) -> list[MixtureOutput]:
+        """Each head's mixture; the CNN encodes each distinct crop once for all of them."""
+        encoder = self.frame_encoder
+        if self.training or len(crops) <= _ENCODE_CHUNK:
+            features = encoder.cnn_features(crops)
+        else:
+            features = torch.cat([encoder.cnn_features(crops[i : i + _ENCODE_CHUNK])
+                                  for i in range(0, len(crops), _ENCODE_CHUNK)])
+        return [head.decode(motion, head.frame_encoder.project_features(features)[index],
+                            *rest) for head in self.heads]
+
+    def forward(self, motion: Tensor, crops: Tensor, index: Tensor, *rest: Tensor
+                ) -> MixtureOutput:
+        return merge_mixtures(self.head_outputs(motion, crops, index, *rest))
+
+
+class HeadsObjective(MixtureObjective):
+    """DiPA's loss for :class:`MergedHeads`: training minimises the mean of the heads' own
+    losses (each head learns as it would alone; the shared CNN from all of them), and
+    validation scores the merged mixture, which is what the predictor returns."""
+
+    def loss(self, model: nn.Module, batch: tuple[Tensor, ...], epoch: int) -> Tensor:
+        weights = self.schedule.weights(epoch)
+        return torch.stack([self.schedule.combine(self._terms(output, batch[-1]), weights)
+                            for output in model.head_outputs(*batch[:-1])]).mean()
 
 
 def distinct_crops(crops: np.ndarray) -> tuple[np.ndarray, NDArrayI64]:
@@ -383,11 +475,30 @@ class AppNet(AppearancePredictor):
                               "keypoints from the pose stage, so it needs pose_epochs of at "
                               "least 1; without keypoints in the dataset use "
                               "image_input=features pose_epochs=0")
+        if self.options.appearance_heads > 1 and not self.options.warm_start:
+            raise ConfigError(f"predictor {self.name!r}: appearance_heads="
+                              f"{self.options.appearance_heads} merges the heads' modes one "
+                              "by one, which needs warm_start=true (every head then starts "
+                              "from the same DiPA, so mode k of each is the same mode)")
         if self.options.pose_epochs:
             # Training reads the keypoints (pose pretraining); predicting does not use them.
             self.inputs = self.inputs | {"keypoints"}
 
-    def build_network(self, grid: TimeGrid) -> AppearanceNetwork:
+    def build_network(self, grid: TimeGrid, seed: int | None = None
+                      ) -> AppearanceNetwork | MergedHeads:
+        """One :class:`AppearanceNetwork`, or :class:`MergedHeads` of ``appearance_heads``;
+        with ``seed`` head h > 0 is initialised under ``seed + h`` (as a one-head network
+        of that seed would be) and torch's RNG is left as one head leaves it."""
+        heads = [self._head(grid)]
+        for h in range(1, self.options.appearance_heads):
+            if seed is None:
+                heads.append(self._head(grid))
+                continue
+            with seeded(seed + h):
+                heads.append(self._head(grid))
+        return heads[0] if len(heads) == 1 else MergedHeads(heads)
+
+    def _head(self, grid: TimeGrid) -> AppearanceNetwork:
         o = self.options
         encoder = CropEncoder(o.image_crop, o.image_size, o.image_features, o.pretrained,
                               o.image_input, o.image_crop_width, o.image_width)
@@ -431,7 +542,7 @@ class AppNet(AppearancePredictor):
         with seeded(seed, self.threads):
             train_batches = self._batches(train, shuffle=True)
             val_batches = self._batches(val, shuffle=False)
-            network = self.build_network(grid).to(self.device)
+            network = self.build_network(grid, seed).to(self.device)
             encoder = network.frame_encoder
             # The pose estimator that encodes each distinct train crop for stage 3: the
             # network's own unless the pose stage is cross-fitted.
@@ -443,10 +554,16 @@ class AppNet(AppearancePredictor):
                 summaries["trajectory"] = self._train_trajectory(
                     network, train, val, seed, stage("trajectory"), progress)
                 network.dipa_lr_scale = self.options.trajectory_lr_scale
-            summaries["frozen"] = self._train_frozen(network, train_batches, val_batches,
-                                                     seed, key, stage("frozen"), progress,
-                                                     estimators)
-            summary = summaries["frozen"]
+            encoded = self._encode_crops(network, train_batches, val_batches, estimators)
+            heads = _heads(network)
+            for h, head in enumerate(heads):
+                name = "frozen" if len(heads) == 1 else f"frozen{h + 1}"
+                summaries[name] = self._train_frozen(
+                    head, encoded, train_batches, val_batches, seed + h, key, name,
+                    stage(name), progress,
+                    "" if len(heads) == 1 else f" (head {h + 1} of {len(heads)})")
+            del encoded  # the table of every distinct crop's features
+            summary = summaries["frozen" if len(heads) == 1 else "frozen1"]
             if self.options.finetune_epochs:
                 summary = summaries["finetune"] = self._finetune(
                     network, train_batches, val_batches, seed, key, stage("finetune"),
@@ -459,20 +576,22 @@ class AppNet(AppearancePredictor):
                                    for name, s in summaries.items()}
         self.calibrate(val)
 
-    def _finetune(self, network: AppearanceNetwork, train: GroupedCropBatches,
+    def _finetune(self, network: AppearanceNetwork | MergedHeads, train: GroupedCropBatches,
                   val: GroupedCropBatches, seed: int, key: dict[str, Any],
                   workdir: Path | None, progress: bool) -> Any:
         """Stage 4: the whole network, CNN included, with DiPA's loss at full weight, at
         ``finetune_lr_scale`` of stage 3's learning rate; after a warm start the DiPA part
         keeps stage 3's ``trajectory_lr_scale`` (frozen by default), and, as in stage 3, the
         moving average is what is validated and the starting weights are kept unless an
-        epoch beats them on val."""
+        epoch beats them on val. Several heads train together (:class:`HeadsObjective`)."""
         o = self.options
         scale = o.finetune_lr_scale * (o.appearance_lr_scale if o.warm_start else 1.0)
         network.dipa_lr_scale = o.trajectory_lr_scale if o.warm_start else 1.0
         network.frame_encoder.hold_batch_norm = True
         # Stage 2 or 3 already ramped the likelihood term up; keep it at full weight.
-        objective = MixtureObjective(replace(self.settings.schedule(), nll_ramp_epochs=0))
+        schedule = replace(self.settings.schedule(), nll_ramp_epochs=0)
+        objective = HeadsObjective(schedule) if isinstance(network, MergedHeads) \
+            else MixtureObjective(schedule)
         options = replace(self.settings.train_options(), epochs=o.finetune_epochs,
                           learning_rate=self.settings.learning_rate * scale)
         try:
@@ -531,7 +650,7 @@ class AppNet(AppearancePredictor):
             estimators.append(own)
         return rows, fold, estimators
 
-    def _train_trajectory(self, network: AppearanceNetwork, train: TrainingSplit,
+    def _train_trajectory(self, network: AppearanceNetwork | MergedHeads, train: TrainingSplit,
                           val: TrainingSplit, seed: int, workdir: Path | None,
                           progress: bool) -> Any:
         """Stage 2, the warm start: the ``dipa`` predictor itself, fitted with the same
@@ -540,17 +659,19 @@ class AppNet(AppearancePredictor):
         in (:func:`predictors.appearance.warm_start`)."""
         dipa = DiPA(device=str(self.device), **asdict(self.settings))
         dipa.fit(train, val, seed=seed, progress=progress, workdir=workdir)
-        warm_start(network, dipa.network)
+        for head in _heads(network):
+            warm_start(head, dipa.network)
         return dipa.summary
 
-    def _train_frozen(self, network: AppearanceNetwork, train: GroupedCropBatches,
-                      val: GroupedCropBatches, seed: int, key: dict[str, Any],
-                      workdir: Path | None, progress: bool,
+    def _encode_crops(self, network: AppearanceNetwork | MergedHeads,
+                      train: GroupedCropBatches, val: GroupedCropBatches,
                       estimators: tuple[NDArrayI64, NDArrayI64, list[CropEncoder]] | None,
-                      ) -> Any:
-        """Stage 3: everything but the CNN and its pose head, on each distinct crop's
-        encoding computed once (eval mode, as at inference): by the estimator that did not
-        see the crop in stage 1, and by the network's own for val crops."""
+                      ) -> tuple[NDArrayI64, Tensor, bool]:
+        """Stage 3's table: the sorted distinct train and val crop rows and each one's
+        encoding, computed once (eval mode, as at inference) by the estimator that did not
+        see the crop in stage 1, and by the network's own for val crops; and whether the
+        table holds the final per-frame encodings (the keypoint bottleneck) rather than
+        the CNN's features."""
         encoder = network.frame_encoder
         rows = np.unique(np.concatenate([train.crop_index.ravel(), val.crop_index.ravel()]))
         rows = rows[rows >= 0]
@@ -579,7 +700,16 @@ class AppNet(AppearancePredictor):
                 if table is None:
                     table = block.new_zeros((len(rows), block.shape[1]))
                 table[torch.from_numpy(np.flatnonzero(which == i)).to(self.device)] = block
-        model = _FrozenImages(network, table, projected)
+        return rows, table, projected
+
+    def _train_frozen(self, head: AppearanceNetwork, encoded: tuple[NDArrayI64, Tensor, bool],
+                      train: GroupedCropBatches, val: GroupedCropBatches, seed: int,
+                      key: dict[str, Any], name: str, workdir: Path | None, progress: bool,
+                      label: str) -> Any:
+        """Stage 3 of one head (its resume state and key named ``name``): everything but
+        the CNN and its pose head, on the table of :meth:`_encode_crops`."""
+        rows, table, projected = encoded
+        model = _FrozenImages(head, table, projected)
 
         def cached(batches: GroupedCropBatches, shuffle: bool) -> TensorBatches:
             index = torch.from_numpy(np.searchsorted(rows, batches.crop_index)).to(self.device)
@@ -599,8 +729,8 @@ class AppNet(AppearancePredictor):
                 options = replace(options, patience=self.options.appearance_patience)
         return train_model(model, objective, cached(train, True), cached(val, False),
                            options, seed=seed,
-                           key={**key, "stage": "frozen"}, workdir=workdir,
-                           progress=progress, desc=f"train {self.name}",
+                           key={**key, "stage": name}, workdir=workdir,
+                           progress=progress, desc=f"train {self.name}{label}",
                            keep_start=self.options.warm_start,
                            average_decay=self.options.appearance_average)
 
@@ -765,6 +895,10 @@ class _PoseObjective:
             t, c = self._error(model, batch)
             total, count = total + float(t), count + float(c)
         return {"pose_error": total / max(count, 1.0)}
+
+
+def _heads(network: AppearanceNetwork | MergedHeads) -> list[AppearanceNetwork]:
+    return list(network.heads) if isinstance(network, MergedHeads) else [network]
 
 
 class _FrozenImages(nn.Module):

@@ -12,6 +12,7 @@ at least σ_floor², so no prediction is ever more certain than σ_floor (defaul
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -79,6 +80,39 @@ class MixtureOutput:
     scale_tril: Tensor
     logits: Tensor
     sigma_floor: float
+
+
+def merge_mixtures(outputs: list[MixtureOutput]) -> MixtureOutput:
+    """One K-mode mixture from several mixtures whose mode k is the same mode (heads trained
+    from one decoder): mode k's weight is the heads' mean weight of mode k, its mean and
+    covariance the moment-matched Gaussian of their k-th modes, each weighted by its weight:
+
+        w_k = mean_h π_hk,   μ_k = Σ_h s_hk μ_hk,
+        Σ_k = Σ_h s_hk (Σ_hk + (μ_hk − μ_k)(μ_hk − μ_k)ᵀ),   s_hk = π_hk / Σ_h π_hk.
+
+    Every Σ_hk is L Lᵀ + σ_floor² I with the same floor, so Σ_k − σ_floor² I is positive
+    semi-definite and Σ_k is returned exactly as a factor with the same floor. The heads
+    must share ``sigma_floor``, the number of modes and the steps."""
+    if len(outputs) == 1:
+        return outputs[0]
+    floor = outputs[0].sigma_floor
+    if any(o.sigma_floor != floor for o in outputs):
+        raise ValueError("mixtures with different sigma_floor cannot be merged")
+    log_pi = torch.stack([functional.log_softmax(o.logits, dim=-1) for o in outputs])
+    share = torch.softmax(log_pi, dim=0)[..., None, None]  # (Hd, B, K, 1, 1)
+    mu = torch.stack([o.means for o in outputs])  # (Hd, B, K, T, 2)
+    means = (share * mu).sum(0)
+    a, c, b = torch.stack([o.scale_tril for o in outputs]).unbind(-1)  # (Hd, B, K, T)
+    d = mu - means
+    s = share[..., 0]
+    xx = (s * (a * a + d[..., 0] * d[..., 0])).sum(0)
+    xy = (s * (a * c + d[..., 0] * d[..., 1])).sum(0)
+    yy = (s * (c * c + b * b + d[..., 1] * d[..., 1])).sum(0)
+    first = xx.clamp_min(1e-12).sqrt()
+    cross = xy / first
+    second = (yy - cross * cross).clamp_min(0.0).sqrt()
+    logits = torch.logsumexp(log_pi, dim=0) - math.log(len(outputs))
+    return MixtureOutput(means, torch.stack([first, cross, second], -1), logits, floor)
 
 
 def covariances_from_tril(

@@ -17,6 +17,7 @@ from predictors import app_net as app_net_module
 from predictors.app_net import AppNet, GroupedCropBatches, distinct_crops
 from predictors.app_pose import AppPose, pose_features
 from predictors.appearance import view_features
+from predictors.checkpoints import CheckpointError
 from predictors.dipa import AgentFrames, ConfigError, DiPA, DiPAConfig
 from predictors.training import RESUME_FILE
 
@@ -346,6 +347,10 @@ def test_options_are_checked() -> None:
         AppNet(image_input="keypoints", pose_epochs=0)
     with pytest.raises(ConfigError, match="image_input='pixels' must be one of"):
         AppNet(image_input="pixels")
+    with pytest.raises(ConfigError, match="appearance_heads=0 must be at least 1"):
+        AppNet(appearance_heads=0)
+    with pytest.raises(ConfigError, match="appearance_heads=2 merges .* needs warm_start"):
+        AppNet(appearance_heads=2, warm_start=False)
 
 
 def test_distinct_crops_are_found_by_their_bytes() -> None:
@@ -401,18 +406,22 @@ def _kill_after(epoch: int, done: int, row) -> None:
         raise _Killed
 
 
+@pytest.mark.parametrize(("heads", "killed"), [(1, "finetune"), (2, "frozen2")])
 def test_an_interrupted_app_net_training_resumes_to_the_same_weights(
-    cue: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    cue: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, heads: int, killed: str
 ) -> None:
-    options = {"threads": 1, "epochs": 2, "patience": 5, "pose_epochs": 1,
-               "finetune_epochs": 3, "image_size": 16, "batch_size": 64}
+    """Killed in stage 4 after its epoch 2 (or in the second head's stage 3 after its epoch
+    2, with two heads), the re-run resumes every stage and ends with the same weights."""
+    options = {"threads": 1, "epochs": 3, "patience": 5, "pose_epochs": 1,
+               "finetune_epochs": 3, "image_size": 16, "batch_size": 64,
+               "appearance_heads": heads}
     train = cue.split("train").subset(np.arange(256))
     reference = AppNet(**options)
     reference.fit(train, cue.split("val"), seed=0, progress=False)
     original = app_net_module.train_model
 
     def interrupted(*args, **kwargs):
-        if kwargs["key"]["stage"] == "finetune":  # end to end, after its epoch 2
+        if kwargs["key"]["stage"] == killed:
             kwargs["on_epoch_end"] = functools.partial(_kill_after, 1)
         return original(*args, **kwargs)
 
@@ -421,7 +430,7 @@ def test_an_interrupted_app_net_training_resumes_to_the_same_weights(
         with pytest.raises(_Killed):
             AppNet(**options).fit(train, cue.split("val"), seed=0, progress=False,
                                   workdir=tmp_path)
-    assert torch.load(tmp_path / "finetune" / RESUME_FILE, weights_only=True)["epoch"] == 2
+    assert torch.load(tmp_path / killed / RESUME_FILE, weights_only=True)["epoch"] == 2
     resumed = AppNet(**options)
     resumed.fit(train, cue.split("val"), seed=0, progress=False, workdir=tmp_path)
     ours, theirs = resumed.network.state_dict(), reference.network.state_dict()
@@ -544,3 +553,111 @@ def test_app_pose_on_a_dataset_without_keypoints_names_the_command(tmp_path: Pat
     with pytest.raises(SkipPredictor, match=r"pedbench keypoints .*plain --pose"):
         prepare(RunConfig(predictor="app_pose", dataset=path, progress=False),
                 open_dataset(path))
+
+
+def _mixture(rng: np.random.Generator, b: int = 4, k: int = 3, t: int = 5,
+             floor: float = 0.01):
+    from predictors.layers import MixtureOutput
+
+    tril = rng.normal(size=(b, k, t, 3))
+    tril[..., [0, 2]] = np.abs(tril[..., [0, 2]]) + 0.05
+    return MixtureOutput(torch.tensor(rng.normal(size=(b, k, t, 2))), torch.tensor(tril),
+                         torch.tensor(rng.normal(size=(b, k))), floor)
+
+
+def test_merged_mixture_is_the_moment_matched_mixture_of_the_heads() -> None:
+    """Mode k of the merge: the heads' mean weight of mode k, and the mean and covariance
+    of the heads' k-th modes pooled with their weights (written out here per instance)."""
+    from predictors.layers import covariances_from_tril, merge_mixtures
+
+    rng = np.random.default_rng(0)
+    heads = [_mixture(rng) for _ in range(3)]
+    merged = merge_mixtures(heads)
+    weights = np.stack([torch.softmax(h.logits, -1).numpy() for h in heads])  # (3, B, K)
+    covs = np.stack([covariances_from_tril(h.scale_tril.numpy(), 0.01) for h in heads])
+    means = np.stack([h.means.numpy() for h in heads])
+    ours = covariances_from_tril(merged.scale_tril.numpy(), merged.sigma_floor)
+    np.testing.assert_allclose(torch.softmax(merged.logits, -1).numpy(), weights.mean(0))
+    for i in range(4):
+        for k in range(3):
+            w = weights[:, i, k] / weights[:, i, k].sum()
+            mean = np.einsum("h,htd->td", w, means[:, i, k])
+            spread = means[:, i, k] - mean
+            cov = np.einsum("h,htde->tde", w, covs[:, i, k]
+                            + spread[..., :, None] * spread[..., None, :])
+            np.testing.assert_allclose(merged.means[i, k].numpy(), mean, atol=1e-12)
+            np.testing.assert_allclose(ours[i, k], cov, atol=1e-12)
+    assert merge_mixtures(heads[:1]) is heads[0]
+    with pytest.raises(ValueError, match="sigma_floor"):
+        merge_mixtures([heads[0], _mixture(rng, floor=0.02)])
+
+
+def test_several_heads_share_one_cnn_and_their_merge_is_the_forecast(
+    cue: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With appearance_heads=3: head h trains stage 3 with seed + h on the one CNN (head 0
+    exactly as the one-head network does), the CNN is saved once, stage 4 trains the mean
+    of the heads' losses, and the forecast is the merge of the heads' mixtures."""
+    from predictors.app_net import HeadsObjective, MergedHeads
+    from predictors.dipa import MixtureObjective
+    from predictors.layers import merge_mixtures
+
+    seeds: dict[str, int] = {}
+    original = app_net_module.train_model
+
+    def spy(*args, **kwargs):
+        seeds[kwargs["key"]["stage"]] = kwargs["seed"]
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(app_net_module, "train_model", spy)
+    options = {"threads": 1, "epochs": 2, "pose_epochs": 1, "image_size": 16,
+               "batch_size": 64, "finetune_epochs": 0}
+    one = _fitted(AppNet(**options), cue, rows=128)
+    three = _fitted(AppNet(**options, appearance_heads=3), cue, rows=128)
+    assert seeds == {"pose": 0, "frozen": 0, "frozen1": 0, "frozen2": 1, "frozen3": 2}
+    network = three.network
+    assert isinstance(network, MergedHeads) and len(network.heads) == 3
+    assert all(h.frame_encoder.cnn is network.frame_encoder.cnn for h in network.heads)
+    state = network.state_dict()
+    assert not [k for k in state if not k.startswith("heads.0.") and ".cnn." in k]
+    for key, value in one.network.state_dict().items():  # head 0 is the one-head network
+        torch.testing.assert_close(state[f"heads.0.{key}"], value, rtol=0, atol=0)
+    assert not torch.equal(state["heads.1.appearance.project.weight"],
+                           state["heads.0.appearance.project.weight"])
+
+    test = cue.split("test")
+    history = test.history_batch(np.arange(32), frozenset(three.inputs))
+    forecast = three.predict(history)
+    agent = AgentFrames.of(history.positions, history.timestamps, three.settings)
+    inputs = (three._tensor(agent.motion), *three.frame_inputs(history, agent))
+    with torch.no_grad():
+        outputs = network.head_outputs(*inputs)
+    heads_weights = np.stack([torch.softmax(o.logits, -1).numpy() for o in outputs])
+    np.testing.assert_allclose(forecast.weights, heads_weights.mean(0), atol=1e-6)
+    plain = agent.forecast(merge_mixtures(outputs))  # modes 1.. carry no mean gain
+    np.testing.assert_allclose(forecast.means[:, 1:], plain.means[:, 1:], atol=1e-9)
+
+    three.save(tmp_path / "three")
+    again = AppNet(**options, appearance_heads=3)
+    again.load(tmp_path / "three")
+    np.testing.assert_array_equal(again.predict(history).covariances, forecast.covariances)
+    with pytest.raises(CheckpointError, match="appearance_heads: 3 -> 2"):
+        AppNet(**options, appearance_heads=2).load(tmp_path / "three")
+
+    batch = (*inputs, torch.zeros(32, T, 2, dtype=torch.float32))
+    solo = MixtureObjective(three.settings.schedule())
+    with torch.no_grad():  # a head alone reads the same inputs through its own encoder
+        mean = np.mean([solo.loss(head, batch, 0).item() for head in network.heads])
+        ours = HeadsObjective(three.settings.schedule()).loss(network, batch, 0).item()
+    assert ours == pytest.approx(mean, rel=1e-6)
+
+
+def test_fine_tuning_several_heads_moves_the_one_cnn(cue: Dataset) -> None:
+    options = {"threads": 1, "epochs": 1, "pose_epochs": 1, "image_size": 16,
+               "batch_size": 64, "appearance_heads": 2, "learning_rate": 1e-3}
+    before = _fitted(AppNet(**options, finetune_epochs=0), cue, rows=128).network
+    after = _fitted(AppNet(**options, finetune_epochs=1), cue, rows=128)
+    assert after.training["stages"]["finetune"]["best_epoch"] == 1
+    name = "heads.0.frame_encoder.cnn.features.0.0.weight"
+    assert not torch.equal(before.state_dict()[name], after.network.state_dict()[name])
+    assert not after.network.frame_encoder.hold_batch_norm
