@@ -18,7 +18,9 @@ its own mode weight (the mixture of the heads' mixtures with each mode's copies 
     python perf/app_net_heads.py --dataset /tmp/v3/datasets/synthetic \\
         --donor DONOR --dipa DIPA --dataroot DATAROOT --seeds 0,1,2,3 [key=value ...]
 
-Research tool: nothing in the product uses it.
+Research tool: nothing in the product uses it. The predictor's ``appearance_heads`` option
+(the default since the ninth round, perf/RESULTS.md) merges the same way, in the agent frame
+and before one mean gain, and trains stage 4 once for all heads.
 """
 
 from __future__ import annotations

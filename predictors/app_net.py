@@ -85,7 +85,8 @@ Training has up to four stages, in one ``fit``, each resumable from its own subf
    (perf/RESULTS.md, "app_net stage 4's rate and length"): 0.6 over 0.3 and over a third
    epoch at 0.3.
 
-**Several heads** (``appearance_heads`` = K > 1): stage 3 trains K appearance branches
+**Several heads** (``appearance_heads`` = K, default 4; 1 is the single network of the
+paper): stage 3 trains K appearance branches
 (heads) on the one table of cached encodings, head h with seed ``seed + h``, each exactly as
 the one-head network trains its own (head 0 *is* that network until stage 4); stage 4 then
 fine-tunes the one CNN with all heads at once, on the mean of the heads' losses
@@ -94,7 +95,8 @@ whose weights stay frozen but for the decoder's on the appearance features, so m
 one head is mode k of another: the forecast merges the heads' mixtures mode by mode into
 one mixture of ``modes`` modes (:func:`predictors.layers.merge_mixtures`), and the
 mean mode's gain is fitted once on it. Stage 3's seed moves the cue-window NLL by up to 0.2
-nats (perf/RESULTS.md, "A fifth round"); the merge averages that out.
+nats (perf/RESULTS.md, "A fifth round"); the merge averages that out. Four heads were
+chosen on val over one (perf/RESULTS.md, "A ninth round").
 
 With ``image_input=features pose_epochs=0`` stage 3 runs on a randomly initialised CNN and
 stage 4 is the only one that teaches the CNN, as the paper describes; it needs no keypoints

@@ -158,7 +158,7 @@ def test_the_pose_stage_is_frozen_under_the_trajectory_network(cue: Dataset) -> 
     pose head are what stage 1 made them (without stage 4, which trains the CNN), and the
     frames pass on the 40 pose targets."""
     options = {"threads": 1, "pose_epochs": 1, "image_size": 16, "batch_size": 64,
-               "image_input": "keypoints", "finetune_epochs": 0}
+               "image_input": "keypoints", "finetune_epochs": 0, "appearance_heads": 1}
     short = _fitted(AppNet(**options, epochs=1), cue, rows=128)
     long = _fitted(AppNet(**options, epochs=3), cue, rows=128)
     encoders = short.network.frame_encoder, long.network.frame_encoder
@@ -208,7 +208,8 @@ def test_app_net_starts_from_the_dipa_that_the_dipa_predictor_trains(
         return original(network, trajectory)
 
     monkeypatch.setattr(app_net_module, "warm_start", recording)
-    seeing = AppNet(threads=2, pose_epochs=1, image_size=16, **dipa_options)
+    seeing = AppNet(threads=2, pose_epochs=1, image_size=16, appearance_heads=1,
+                    **dipa_options)
     seeing.fit(train, cue.split("val"), seed=3, progress=False)
     dipa = DiPA(**dipa_options)
     dipa.fit(train, cue.split("val"), seed=3, progress=False)
@@ -540,7 +541,7 @@ def test_stage_3_stops_with_its_own_patience_after_a_warm_start(
     monkeypatch.setattr(app_net_module, "train_model", spy)
     monkeypatch.setattr(app_net_module.DiPA, "fit", dipa_fit)
     _fitted(AppNet(threads=1, epochs=1, pose_epochs=0, image_size=16, batch_size=64,
-                   finetune_epochs=0, **options), cue, rows=128)
+                   finetune_epochs=0, appearance_heads=1, **options), cue, rows=128)
     assert seen["frozen"] == frozen
     assert seen.get("trajectory") == dipa
 
@@ -624,6 +625,11 @@ def test_several_heads_share_one_cnn_and_their_merge_is_the_forecast(
         torch.testing.assert_close(state[f"heads.0.{key}"], value, rtol=0, atol=0)
     assert not torch.equal(state["heads.1.appearance.project.weight"],
                            state["heads.0.appearance.project.weight"])
+    # Every head starts from the one DiPA and keeps it, but for its appearance columns.
+    for key, value in network.heads[0].dipa.state_dict().items():
+        for head in network.heads[1:]:
+            if key != "decoder.trunk.0.weight":
+                torch.testing.assert_close(head.dipa.state_dict()[key], value, rtol=0, atol=0)
 
     test = cue.split("test")
     history = test.history_batch(np.arange(32), frozenset(three.inputs))
