@@ -613,7 +613,7 @@ def test_several_heads_share_one_cnn_and_their_merge_is_the_forecast(
     monkeypatch.setattr(app_net_module, "train_model", spy)
     options = {"threads": 1, "epochs": 2, "pose_epochs": 1, "image_size": 16,
                "batch_size": 64, "finetune_epochs": 0}
-    one = _fitted(AppNet(**options), cue, rows=128)
+    one = _fitted(AppNet(**options, appearance_heads=1), cue, rows=128)
     three = _fitted(AppNet(**options, appearance_heads=3), cue, rows=128)
     assert seeds == {"pose": 0, "frozen": 0, "frozen1": 0, "frozen2": 1, "frozen3": 2}
     network = three.network
