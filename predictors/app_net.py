@@ -119,7 +119,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -301,12 +301,16 @@ class CropEncoder(nn.Module):
 
     def forward(self, crops: Tensor, index: Tensor, *rest: Tensor
                 ) -> tuple[Tensor, tuple[Tensor, ...]]:
-        if self.training or len(crops) <= _ENCODE_CHUNK:
-            encoded = self.encode(crops)
-        else:
-            encoded = torch.cat([self.encode(crops[i : i + _ENCODE_CHUNK])
-                                 for i in range(0, len(crops), _ENCODE_CHUNK)])
-        return encoded[index], rest
+        return _chunked(self.encode, crops, self.training)[index], rest
+
+
+def _chunked(encode: Callable[[Tensor], Tensor], crops: Tensor, training: bool) -> Tensor:
+    """``encode(crops)``, in chunks of ``_ENCODE_CHUNK`` crops when not training (inference
+    on a whole split would otherwise hold every crop's activations at once)."""
+    if training or len(crops) <= _ENCODE_CHUNK:
+        return encode(crops)
+    return torch.cat([encode(crops[i : i + _ENCODE_CHUNK])
+                      for i in range(0, len(crops), _ENCODE_CHUNK)])
 
 
 class MergedHeads(nn.Module):
@@ -359,12 +363,7 @@ class MergedHeads(nn.Module):
     def head_outputs(self, motion: Tensor, crops: Tensor, index: Tensor, *rest: Tensor
                      ) -> list[MixtureOutput]:
         """Each head's mixture; the CNN encodes each distinct crop once for all of them."""
-        encoder = self.frame_encoder
-        if self.training or len(crops) <= _ENCODE_CHUNK:
-            features = encoder.cnn_features(crops)
-        else:
-            features = torch.cat([encoder.cnn_features(crops[i : i + _ENCODE_CHUNK])
-                                  for i in range(0, len(crops), _ENCODE_CHUNK)])
+        features = _chunked(self.frame_encoder.cnn_features, crops, self.training)
         return [head.decode(motion, head.frame_encoder.project_features(features)[index],
                             *rest) for head in self.heads]
 
