@@ -22,12 +22,13 @@ from __future__ import annotations
 
 import pickle
 from collections.abc import Mapping
-from functools import partial
+from functools import cache, partial
 from pathlib import Path
 from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
+from torch.nn import functional
 
 from benchmark.protocol import PredictorError
 
@@ -83,6 +84,71 @@ def _make_divisible(value: float, divisor: int = 8) -> int:
     return rounded
 
 
+@cache
+def _taps(size: int, kernel: int, stride: int, padding: int, out: int
+          ) -> tuple[tuple[int, slice, slice], ...]:
+    """Along one axis, for each kernel offset that meets the map: the offset, the output
+    positions it contributes to, and the input positions it reads (same length)."""
+    taps = []
+    for offset in range(kernel):
+        valid = [i for i in range(out) if 0 <= i * stride + offset - padding < size]
+        if valid:
+            first, last = valid[0], valid[-1]
+            start = first * stride + offset - padding
+            taps.append((offset, slice(first, last + 1),
+                         slice(start, last * stride + offset - padding + 1, stride)))
+    return tuple(taps)
+
+
+class _SmallMapDepthwise(torch.autograd.Function):
+    """Depthwise convolution whose weight gradient is summed tap by tap.
+
+    The forward pass and the input gradient are torch's own. On CPUs without AVX-512,
+    oneDNN's weight gradient of a depthwise convolution whose kernel overhangs the whole map
+    (MobileNetV3's 5x5 kernels on the 3x3 and 2x2 maps of a small crop) took 30-50 ms for a
+    batch of 128, about ten times the rest of that layer's step; one product and sum per
+    kernel tap takes under 1 ms (``perf/bench_mobilenet_threads.py``)."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, weight: Tensor, stride: int, padding: int  # type: ignore[override]
+                ) -> Tensor:
+        ctx.save_for_backward(x, weight)
+        ctx.stride, ctx.padding = stride, padding
+        return functional.conv2d(x, weight, None, stride, padding, 1, x.shape[1])
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):  # type: ignore[override]
+        x, weight = ctx.saved_tensors
+        stride, padding = ctx.stride, ctx.padding
+        grad_input = grad_weight = None
+        if ctx.needs_input_grad[0]:
+            grad_input = torch.ops.aten.convolution_backward(
+                grad, x, weight, None, [stride] * 2, [padding] * 2, [1, 1], False, [0, 0],
+                x.shape[1], [True, False, False])[0]
+        if ctx.needs_input_grad[1]:
+            kernel = weight.shape[-1]
+            grad_weight = torch.zeros_like(weight)
+            rows = _taps(x.shape[-2], kernel, stride, padding, grad.shape[-2])
+            columns = _taps(x.shape[-1], kernel, stride, padding, grad.shape[-1])
+            for a, out_rows, in_rows in rows:
+                for b, out_columns, in_columns in columns:
+                    grad_weight[:, 0, a, b] = (grad[:, :, out_rows, out_columns]
+                                               * x[:, :, in_rows, in_columns]).sum((0, 2, 3))
+        return grad_input, grad_weight, None, None
+
+
+class DepthwiseConv2d(nn.Conv2d):
+    """``nn.Conv2d`` with ``groups`` equal to its channels (same parameters, names and
+    forward values); while training on the CPU, where the kernel is larger than the map,
+    its weight gradient comes from :class:`_SmallMapDepthwise`."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        if (x.device.type == "cpu" and torch.is_grad_enabled() and self.weight.requires_grad
+                and self.kernel_size[0] > min(x.shape[-2:])):
+            return _SmallMapDepthwise.apply(x, self.weight, self.stride[0], self.padding[0])
+        return super().forward(x)
+
+
 class _ConvBNActivation(nn.Sequential):
     """(B, C_in, H, W) -> (B, C_out, H / stride, W / stride): bias-free conv with 'same'
     padding, BatchNorm, then the activation if one is given."""
@@ -96,9 +162,10 @@ class _ConvBNActivation(nn.Sequential):
         groups: int = 1,
         activation: type[nn.Module] | None = None,
     ) -> None:
+        conv = DepthwiseConv2d if groups == in_channels == out_channels > 1 else nn.Conv2d
         layers: list[nn.Module] = [
-            nn.Conv2d(in_channels, out_channels, kernel, stride, padding=(kernel - 1) // 2,
-                      groups=groups, bias=False),
+            conv(in_channels, out_channels, kernel, stride, padding=(kernel - 1) // 2,
+                 groups=groups, bias=False),
             _BatchNorm(out_channels),
         ]
         if activation is not None:

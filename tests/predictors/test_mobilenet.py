@@ -11,6 +11,7 @@ import torch
 from benchmark.errors import PedbenchError
 from predictors.mobilenet import (
     FEATURES,
+    DepthwiseConv2d,
     MobileNetV3Small,
     PretrainedWeightsError,
     load_torchvision_weights,
@@ -179,6 +180,46 @@ def test_training_step_backpropagates(images: torch.Tensor) -> None:
     loss.backward()
     assert all(p.grad is not None and bool(torch.isfinite(p.grad).all())
                for p in model.parameters())
+
+
+
+@pytest.mark.parametrize(("size", "kernel", "stride"),
+                         [(2, 5, 1), (3, 5, 1), (3, 5, 2), (4, 5, 2), (1, 3, 1), (5, 3, 2)])
+def test_depthwise_gradients_equal_torchs(size: int, kernel: int, stride: int) -> None:
+    """Where the kernel overhangs the map, the weight gradient is summed tap by tap; the
+    forward values and the input gradient are torch's own, the weight gradient agrees
+    with torch's to rounding."""
+    generator = torch.Generator().manual_seed(size * 10 + kernel + stride)
+    x = torch.randn(6, 8, size, size, generator=generator).contiguous(
+        memory_format=torch.channels_last)
+    conv = DepthwiseConv2d(8, 8, kernel, stride, padding=(kernel - 1) // 2, groups=8,
+                           bias=False)
+    plain = torch.nn.Conv2d(8, 8, kernel, stride, padding=(kernel - 1) // 2, groups=8,
+                            bias=False)
+    plain.weight = torch.nn.Parameter(conv.weight.detach().clone())
+    upstream = torch.randn(6, 8, *conv(x).shape[-2:], generator=generator)
+    results = []
+    for module in (conv, plain):
+        inputs = x.clone().requires_grad_()
+        out = module(inputs)
+        (out * upstream).sum().backward()
+        results.append((out.detach(), inputs.grad, module.weight.grad))
+    (out, grad_x, grad_w), (out_ref, grad_x_ref, grad_w_ref) = results
+    assert torch.equal(out, out_ref)
+    assert torch.equal(grad_x, grad_x_ref)
+    torch.testing.assert_close(grad_w, grad_w_ref, rtol=1e-5, atol=1e-5)
+    assert float(grad_w.abs().sum()) > 0
+
+
+def test_depthwise_layers_are_depthwise_conv2d() -> None:
+    """Every depthwise conv is a DepthwiseConv2d (an nn.Conv2d: names and shapes as
+    torchvision's), and no other conv is."""
+    model = MobileNetV3Small()
+    convs = [m for m in model.modules() if isinstance(m, torch.nn.Conv2d)]
+    depthwise = [m for m in convs if isinstance(m, DepthwiseConv2d)]
+    assert len(depthwise) == 11
+    assert all(m.groups == m.in_channels == m.out_channels > 1 for m in depthwise)
+    assert all(m.groups == 1 for m in convs if not isinstance(m, DepthwiseConv2d))
 
 
 def test_load_round_trip(tmp_path: Path, images: torch.Tensor) -> None:
