@@ -119,6 +119,7 @@ from __future__ import annotations
 
 import math
 import os
+import shutil
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -149,7 +150,7 @@ from predictors.mobilenet import (
     MobileNetV3Small,
     load_torchvision_weights,
 )
-from predictors.training import TensorBatches, seeded, train_model
+from predictors.training import LOG_FILE, RESUME_FILE, TensorBatches, seeded, train_model
 
 NAME = "app_net"
 #: Pose targets of stage 1 (:func:`pose_targets`) and per-frame channels of the keypoint
@@ -381,6 +382,28 @@ class HeadsObjective(MixtureObjective):
         weights = self.schedule.weights(epoch)
         return torch.stack([self.schedule.combine(self._terms(output, batch[-1]), weights)
                             for output in model.head_outputs(*batch[:-1])]).mean()
+
+
+def _start_from_dipa_checkpoint(workdir: Path) -> None:
+    """Copy the ``dipa`` predictor's training state into the warm start's folder ``workdir``
+    when it has none yet, so that a DiPA the harness has already trained is not trained a
+    second time.
+
+    The harness keeps ``dipa``'s checkpoint (its folder holds the state of the training
+    that made it) beside this predictor's: ``workdir`` is ``<dataset>/.app_net.training/
+    trajectory``, that checkpoint ``<dataset>/dipa``. :meth:`DiPA.fit` resumes from a state
+    only if its key (config, seed, data and training options) is its own, and a finished
+    one trains no further, so the warm start is then that checkpoint's network exactly;
+    a state of any other DiPA is discarded and DiPA trains from scratch as before."""
+    target, source = workdir / RESUME_FILE, workdir.parent.parent / "dipa"
+    if target.exists() or not (source / RESUME_FILE).is_file():
+        return
+    workdir.mkdir(parents=True, exist_ok=True)
+    for name in (LOG_FILE, RESUME_FILE):  # the state last: it is what DiPA.fit looks for
+        if (source / name).is_file():
+            temporary = workdir / f".{name}.copy"
+            shutil.copyfile(source / name, temporary)
+            os.replace(temporary, workdir / name)
 
 
 def distinct_crops(crops: np.ndarray) -> tuple[np.ndarray, NDArrayI64]:
@@ -659,6 +682,8 @@ class AppNet(AppearancePredictor):
         starts from the very DiPA that ``pedbench run --predictor dipa`` gives; then copied
         in (:func:`predictors.appearance.warm_start`)."""
         dipa = DiPA(device=str(self.device), **asdict(self.settings))
+        if workdir is not None:
+            _start_from_dipa_checkpoint(Path(workdir))
         dipa.fit(train, val, seed=seed, progress=progress, workdir=workdir)
         for head in _heads(network):
             warm_start(head, dipa.network)

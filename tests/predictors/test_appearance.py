@@ -5,6 +5,7 @@ that an interrupted app_net training resumes to the same weights."""
 from __future__ import annotations
 
 import functools
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -228,6 +229,51 @@ def test_app_net_starts_from_the_dipa_that_the_dipa_predictor_trains(
             assert ours[key][:, trajectory_columns:].abs().max() > 0
         else:
             torch.testing.assert_close(ours[key], value, rtol=0, atol=0)
+
+
+
+def test_app_net_takes_the_dipa_checkpoint_beside_it_instead_of_training_dipa_again(
+    cue: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Where the harness keeps a finished ``dipa`` training of the same options, seed and
+    data beside app_net's checkpoint, the warm start takes it (no DiPA epoch runs) and is
+    that network bit for bit; a dipa state of other options is ignored and DiPA trains."""
+    dipa_options = {"epochs": 3, "batch_size": 64, "modes": 2}
+    train, val = cue.split("train").subset(np.arange(256)), cue.split("val")
+    dataset_dir = tmp_path / "synthetic-0123456789ab"
+    dipa = DiPA(**dipa_options)
+    dipa.fit(train, val, seed=3, progress=False, workdir=dataset_dir / "dipa")
+    started_from = {}
+    original = app_net_module.warm_start
+
+    def recording(network, trajectory):
+        started_from.update({k: v.clone() for k, v in trajectory.state_dict().items()})
+        return original(network, trajectory)
+
+    monkeypatch.setattr(app_net_module, "warm_start", recording)
+    summaries = []
+    stage_2 = AppNet._train_trajectory
+
+    def recording_stage_2(self, *args, **kwargs):
+        summaries.append(stage_2(self, *args, **kwargs))
+        return summaries[-1]
+
+    monkeypatch.setattr(AppNet, "_train_trajectory", recording_stage_2)
+    options = {"threads": 1, "pose_epochs": 1, "image_size": 16, "appearance_heads": 1,
+               "finetune_epochs": 0, **dipa_options}
+    seeing = AppNet(**options)
+    seeing.fit(train, val, seed=3, progress=False, workdir=dataset_dir / ".app_net.training")
+    assert summaries[-1].epochs_run == summaries[-1].resumed_from_epoch == 3
+    for key, value in dipa.network.state_dict().items():
+        torch.testing.assert_close(started_from[key], value, rtol=0, atol=0)
+    assert (dataset_dir / ".app_net.training/trajectory/train_log.csv").read_bytes() == \
+        (dataset_dir / "dipa/train_log.csv").read_bytes()
+
+    shutil.copytree(dataset_dir / "dipa", tmp_path / "other" / "dipa")
+    again = AppNet(**{**options, "epochs": 2})
+    again.fit(train, val, seed=3, progress=False,
+              workdir=tmp_path / "other" / ".app_net.training")
+    assert (summaries[-1].resumed_from_epoch, summaries[-1].epochs_run) == (0, 2)
 
 
 def test_pose_targets_are_the_joints_and_cue_offsets_standardised() -> None:
