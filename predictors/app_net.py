@@ -216,7 +216,7 @@ class AppNetOptions(AppearanceOptions):
     appearance_lr_scale: float = 0.5
     appearance_average: float = 0.998
     appearance_patience: int | None = 8
-    appearance_heads: int = 4
+    appearance_heads: int = 1
     finetune_epochs: int = 2
     finetune_lr_scale: float = 0.6
     windows_per_group: int = 16

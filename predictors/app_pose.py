@@ -14,6 +14,7 @@ and kept in memory like DiPA's motion features.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -54,13 +55,19 @@ class AppPose(AppearancePredictor):
 
     Args:
         device: torch device; default CUDA when available, else CPU.
-        threads: torch CPU threads (default 1, as DiPA: the network is small).
+        threads: torch CPU threads (default: every core; on two cores an epoch took 6.3 s
+            against 8.9 s on one, ``perf/RESULTS.md``; pass 1 when another job shares
+            the machine).
         **options: fields of :class:`predictors.dipa.DiPAConfig` and
             :class:`predictors.appearance.AppearanceOptions` (e.g. ``views=false``).
     """
 
     name = NAME
     appearance_input = "keypoints"
+
+    def __init__(self, *, device: str | None = None, threads: int | None = None,
+                 **options: Any) -> None:
+        super().__init__(device=device, threads=threads or os.cpu_count() or 1, **options)
 
     def build_network(self, grid: TimeGrid) -> AppearanceNetwork:
         return AppearanceNetwork(self.settings, grid, POSE_CHANNELS, self.options)
