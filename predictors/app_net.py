@@ -52,7 +52,9 @@ Training has up to four stages, in one ``fit``, each resumable from its own subf
    the appearance branch overfits the few hundred training pedestrians (train loss falling
    while val loss rises from epoch ~25: clothing and build identify the few hundred
    training pedestrians) before the trajectory part has converged, and early stopping
-   returns a network whose modes are worse than DiPA's on every set.
+   returns a network whose modes are worse than DiPA's on every set. A finished ``dipa``
+   training the harness keeps beside this checkpoint is taken instead of training the same
+   DiPA again (:func:`_start_from_dipa_checkpoint`).
 3. **Appearance network on the frozen CNN** (DiPA's ``epochs`` and ``patience``): every
    distinct train and val crop is encoded once by the frozen CNN (eval mode); the temporal
    convolutions (and the projection, with ``image_input=features``) train on those cached
@@ -85,8 +87,8 @@ Training has up to four stages, in one ``fit``, each resumable from its own subf
    (perf/RESULTS.md, "app_net stage 4's rate and length"): 0.6 over 0.3 and over a third
    epoch at 0.3.
 
-**Several heads** (``appearance_heads`` = K, default 4; 1 is the single network of the
-paper): stage 3 trains K appearance branches
+**Several heads** (``appearance_heads`` = K, default 1, the single network of the paper):
+stage 3 trains K appearance branches
 (heads) on the one table of cached encodings, head h with seed ``seed + h``, each exactly as
 the one-head network trains its own (head 0 *is* that network until stage 4); stage 4 then
 fine-tunes the one CNN with all heads at once, on the mean of the heads' losses
@@ -96,7 +98,9 @@ one head is mode k of another: the forecast merges the heads' mixtures mode by m
 one mixture of ``modes`` modes (:func:`predictors.layers.merge_mixtures`), and the
 mean mode's gain is fitted once on it. Stage 3's seed moves the cue-window NLL by up to 0.2
 nats (perf/RESULTS.md, "A fifth round"); the merge averages that out. Four heads were
-chosen on val over one (perf/RESULTS.md, "A ninth round").
+chosen on val over one (perf/RESULTS.md, "A ninth round") on the condition that one
+training fits 15 minutes; on the AVX2 machines since it did not, and the default went back
+to one head by that round's rule.
 
 With ``image_input=features pose_epochs=0`` stage 3 runs on a randomly initialised CNN and
 stage 4 is the only one that teaches the CNN, as the paper describes; it needs no keypoints

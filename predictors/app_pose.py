@@ -36,6 +36,11 @@ from predictors.training import TensorBatches, seeded, train_model
 NAME = "app_pose"
 #: Keypoint channels per frame: x, y and score of 17 joints.
 POSE_CHANNELS = 17 * 3
+#: Defaults that differ from DiPA's. ``patience`` 10, not 20: in the default world's training
+#: (perf/RESULTS.md, "A tenth measurement") no best epoch came more than 7 epochs after the
+#: one before, so the last 10 of DiPA's 20 epochs of patience changed nothing; the learning
+#: rate's schedule is over ``epochs`` and stays as it was, so the network is the same.
+APP_POSE_DEFAULTS: dict[str, Any] = {"patience": 10}
 # Instances per History while the split's features are gathered.
 _GATHER_BATCH = 4096
 
@@ -55,11 +60,12 @@ class AppPose(AppearancePredictor):
 
     Args:
         device: torch device; default CUDA when available, else CPU.
-        threads: torch CPU threads (default: every core; on two cores an epoch took 6.3 s
-            against 8.9 s on one, ``perf/RESULTS.md``; pass 1 when another job shares
-            the machine).
-        **options: fields of :class:`predictors.dipa.DiPAConfig` and
-            :class:`predictors.appearance.AppearanceOptions` (e.g. ``views=false``).
+        threads: torch CPU threads (default: every core; on two cores an epoch of the
+            default world took 5.4–5.7 s against 6.4–8.2 s on one,
+            ``perf/bench_epoch_threads.py``; pass 1 when another job shares the machine).
+        **options: fields of :class:`predictors.dipa.DiPAConfig` (defaults changed as in
+            :data:`APP_POSE_DEFAULTS`) and :class:`predictors.appearance.AppearanceOptions`
+            (e.g. ``views=false``).
     """
 
     name = NAME
@@ -67,7 +73,8 @@ class AppPose(AppearancePredictor):
 
     def __init__(self, *, device: str | None = None, threads: int | None = None,
                  **options: Any) -> None:
-        super().__init__(device=device, threads=threads or os.cpu_count() or 1, **options)
+        super().__init__(device=device, threads=threads or os.cpu_count() or 1,
+                         **{**APP_POSE_DEFAULTS, **options})
 
     def build_network(self, grid: TimeGrid) -> AppearanceNetwork:
         return AppearanceNetwork(self.settings, grid, POSE_CHANNELS, self.options)

@@ -5,6 +5,7 @@ that an interrupted app_net training resumes to the same weights."""
 from __future__ import annotations
 
 import functools
+import os
 import shutil
 from pathlib import Path
 
@@ -363,6 +364,13 @@ def test_appearance_dropout_acts_in_training_only_and_is_off_by_default(cue: Dat
     assert isinstance(AppPose().build_network(grid).dropout, torch.nn.Identity)
     with pytest.raises(ConfigError, match="appearance_dropout=1.0 must be in"):
         AppPose(appearance_dropout=1.0)
+
+
+def test_app_pose_defaults_differ_from_dipa_only_in_patience_and_threads() -> None:
+    ours, dipa = AppPose(), DiPA()
+    assert ours.settings.patience == 10 and dipa.settings.patience == 20
+    assert AppPose(patience=20).settings == dipa.settings
+    assert ours.threads == (os.cpu_count() or 1) and dipa.threads == 1
 
 
 def test_options_are_checked() -> None:
