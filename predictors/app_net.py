@@ -410,14 +410,41 @@ def _start_from_dipa_checkpoint(workdir: Path) -> None:
             os.replace(temporary, workdir / name)
 
 
+#: Bytes of each crop compared first when grouping crops (:func:`distinct_crops`).
+_SAMPLED_BYTES = 512
+
+
 def distinct_crops(crops: np.ndarray) -> tuple[np.ndarray, NDArrayI64]:
-    """(U, S, S, 3) distinct crops of a (B, H, S, S, 3) array, and the (B, H) index of each
-    frame's crop among them (exact byte equality)."""
+    """(U, S, S, 3) distinct crops of a (B, H, S, S, 3) array, in the order of their bytes,
+    and the (B, H) index of each frame's crop among them (exact byte equality).
+
+    Sorting whole crops is slow where most are repeated (a stride-1 batch holds each crop up
+    to H times, and equal crops compare to their last byte): 47 % of app_net's inference on
+    the stride-1 test split. So the crops are grouped by an evenly spaced sample of their
+    bytes, each group checked byte for byte against its first member, and only the groups'
+    first members sorted whole; where a check fails the whole crops are sorted. Either way
+    the result is that of sorting the whole crops."""
     b, h = crops.shape[:2]
     flat = np.ascontiguousarray(crops).reshape(b * h, -1)
-    rows = flat.view(np.dtype((np.void, flat.shape[1]))).ravel()
-    _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
+    step = max(1, flat.shape[1] // _SAMPLED_BYTES)
+    sample = np.ascontiguousarray(flat[:, ::step])
+    _, first, inverse = np.unique(_rows(sample), return_index=True, return_inverse=True)
+    inverse = inverse.ravel()
+    if step > 1 and not all(np.array_equal(flat[i], flat[first[g]])
+                            for i, g in enumerate(inverse.tolist())):
+        _, first, inverse = np.unique(_rows(flat), return_index=True, return_inverse=True)
+        inverse = inverse.ravel()
+    elif step > 1:  # the groups are exact: put them in the order of their whole bytes
+        order = np.argsort(_rows(flat[first]).ravel(), kind="stable")
+        rank = np.empty_like(order)
+        rank[order] = np.arange(len(order))
+        first, inverse = first[order], rank[inverse]
     return flat[first].reshape(-1, *crops.shape[2:]), inverse.reshape(b, h).astype(np.int64)
+
+
+def _rows(flat: np.ndarray) -> np.ndarray:
+    """(N, L) bytes -> (N,) items of L bytes each, which compare as byte strings."""
+    return np.ascontiguousarray(flat).view(np.dtype((np.void, flat.shape[1]))).ravel()
 
 
 class GroupedCropBatches:
@@ -531,6 +558,12 @@ class AppNet(AppearancePredictor):
         encoder = CropEncoder(o.image_crop, o.image_size, o.image_features, o.pretrained,
                               o.image_input, o.image_crop_width, o.image_width)
         return AppearanceNetwork(self.settings, grid, encoder.channels, o, encoder)
+
+    def predict_threads(self, history: History) -> int:
+        """One thread for a single instance: its few crops are too small a batch for more
+        to pay (median 12.7 ms on one thread against 15.7 ms on two on an AVX2 machine,
+        ``perf/bench_app_net.py``); ``threads`` otherwise."""
+        return 1 if len(history.positions) <= 1 else self.threads
 
     def frame_inputs(self, history: History, agent: AgentFrames) -> tuple[Tensor, ...]:
         require_input(history.crops, self.name, "crops")

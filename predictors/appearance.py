@@ -255,9 +255,13 @@ class AppearancePredictor(CheckpointedModel):
         agent = AgentFrames.of(history.positions, history.timestamps, self.settings)
         from predictors.training import torch_threads
 
-        with torch_threads(self.threads), torch.inference_mode():
+        with torch_threads(self.predict_threads(history)), torch.inference_mode():
             output = network(self._tensor(agent.motion), *self.frame_inputs(history, agent))
         return with_gain(agent.forecast(output), history, self.mean_gain)
+
+    def predict_threads(self, history: History) -> int:
+        """Torch threads for predicting ``history`` (``threads`` unless a subclass says)."""
+        return self.threads
 
     def record_training(self, seed: int, summary: Any) -> None:
         self.training = {"seed": seed, "epochs_run": summary.epochs_run,

@@ -417,6 +417,26 @@ def test_distinct_crops_are_found_by_their_bytes() -> None:
     np.testing.assert_array_equal(unique[found], pool[index])
 
 
+@pytest.mark.parametrize("side", [96, 16, 3])
+def test_distinct_crops_equal_sorting_the_whole_crops(side: int) -> None:
+    """Grouping by a sample of the bytes gives what sorting whole crops gives: the same
+    distinct crops in the same order, also where two crops differ only in bytes the sample
+    skips and where many share a long prefix."""
+    rng = np.random.default_rng(side)
+    pool = rng.integers(0, 256, size=(40, side, side, 3), dtype=np.uint8)
+    pool[10:20, : side // 2] = 0  # a shared first half
+    pool[21] = pool[20]
+    pool[21, -1, -1, -1] ^= 1  # the last byte only: not in an evenly spaced sample of 96²
+    index = np.arange(24)[:, None] + np.arange(H)[None, :]
+    flat = pool[index].reshape(24 * H, -1)
+    rows = flat.view(np.dtype((np.void, flat.shape[1]))).ravel()
+    _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
+    unique, found = distinct_crops(pool[index])
+    np.testing.assert_array_equal(unique, flat[first].reshape(-1, side, side, 3))
+    np.testing.assert_array_equal(found, inverse.reshape(24, H))
+    np.testing.assert_array_equal(unique[found], pool[index])
+
+
 def test_grouped_batches_cover_every_instance_once_and_share_crops() -> None:
     n = 100
     crop_index = np.arange(n)[:, None] + np.arange(H)[None, :]  # a stride-1 track
