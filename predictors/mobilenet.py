@@ -103,11 +103,12 @@ def _taps(size: int, kernel: int, stride: int, padding: int, out: int
 class _SmallMapDepthwise(torch.autograd.Function):
     """Depthwise convolution whose weight gradient is summed tap by tap.
 
-    The forward pass and the input gradient are torch's own. On CPUs without AVX-512,
-    oneDNN's weight gradient of a depthwise convolution whose kernel overhangs the whole map
-    (MobileNetV3's 5x5 kernels on the 3x3 and 2x2 maps of a small crop) took 30-50 ms for a
-    batch of 128, about ten times the rest of that layer's step; one product and sum per
-    kernel tap takes under 1 ms (``perf/bench_mobilenet_threads.py``)."""
+    The forward pass and the input gradient are torch's own. On the AVX2 machine (no
+    AVX-512) where it was measured, oneDNN's weight gradient of a depthwise convolution
+    whose kernel overhangs the whole map (MobileNetV3's 5x5 kernels on the 3x3 and 2x2 maps
+    of a small crop) took 14-47 ms for a batch of 128, against 0.3-0.6 ms for the input
+    gradient; one product and sum per kernel tap, forward included, takes 1.7-3.6 ms
+    (``perf/bench_depthwise.py``)."""
 
     @staticmethod
     def forward(ctx, x: Tensor, weight: Tensor, stride: int, padding: int  # type: ignore[override]
