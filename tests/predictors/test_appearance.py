@@ -194,6 +194,19 @@ def test_a_warm_started_network_forecasts_what_its_dipa_does(cue: Dataset) -> No
     torch.testing.assert_close(ours.logits, theirs.logits)
 
 
+def _record_warm_start(monkeypatch: pytest.MonkeyPatch) -> dict:
+    """The weights of the DiPA the next warm start copies, filled in when it runs."""
+    started_from: dict = {}
+    original = app_net_module.warm_start
+
+    def recording(network, trajectory):
+        started_from.update({k: v.clone() for k, v in trajectory.state_dict().items()})
+        return original(network, trajectory)
+
+    monkeypatch.setattr(app_net_module, "warm_start", recording)
+    return started_from
+
+
 def test_app_net_starts_from_the_dipa_that_the_dipa_predictor_trains(
     cue: Dataset, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -202,14 +215,7 @@ def test_app_net_starts_from_the_dipa_that_the_dipa_predictor_trains(
     branch, not two DiPA trainings."""
     dipa_options = {"epochs": 3, "batch_size": 64, "modes": 2}
     train = cue.split("train").subset(np.arange(256))
-    started_from = {}
-    original = app_net_module.warm_start
-
-    def recording(network, trajectory):
-        started_from.update({k: v.clone() for k, v in trajectory.state_dict().items()})
-        return original(network, trajectory)
-
-    monkeypatch.setattr(app_net_module, "warm_start", recording)
+    started_from = _record_warm_start(monkeypatch)
     seeing = AppNet(threads=2, pose_epochs=1, image_size=16, appearance_heads=1,
                     **dipa_options)
     seeing.fit(train, cue.split("val"), seed=3, progress=False)
@@ -232,7 +238,6 @@ def test_app_net_starts_from_the_dipa_that_the_dipa_predictor_trains(
             torch.testing.assert_close(ours[key], value, rtol=0, atol=0)
 
 
-
 def test_app_net_takes_the_dipa_checkpoint_beside_it_instead_of_training_dipa_again(
     cue: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -244,14 +249,7 @@ def test_app_net_takes_the_dipa_checkpoint_beside_it_instead_of_training_dipa_ag
     dataset_dir = tmp_path / "synthetic-0123456789ab"
     dipa = DiPA(**dipa_options)
     dipa.fit(train, val, seed=3, progress=False, workdir=dataset_dir / "dipa")
-    started_from = {}
-    original = app_net_module.warm_start
-
-    def recording(network, trajectory):
-        started_from.update({k: v.clone() for k, v in trajectory.state_dict().items()})
-        return original(network, trajectory)
-
-    monkeypatch.setattr(app_net_module, "warm_start", recording)
+    started_from = _record_warm_start(monkeypatch)
     summaries = []
     stage_2 = AppNet._train_trajectory
 
