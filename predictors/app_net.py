@@ -425,7 +425,7 @@ def distinct_crops(crops: np.ndarray) -> tuple[np.ndarray, NDArrayI64]:
     first members sorted whole; where a check fails the whole crops are sorted. Either way
     the result is that of sorting the whole crops."""
     b, h = crops.shape[:2]
-    flat = np.ascontiguousarray(crops).reshape(b * h, -1)
+    flat = np.ascontiguousarray(crops).reshape(b * h, math.prod(crops.shape[2:]))
     step = max(1, flat.shape[1] // _SAMPLED_BYTES)
     sample = np.ascontiguousarray(flat[:, ::step])
     _, first, inverse = np.unique(_rows(sample), return_index=True, return_inverse=True)

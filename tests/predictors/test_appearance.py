@@ -435,6 +435,13 @@ def test_distinct_crops_equal_sorting_the_whole_crops(side: int) -> None:
     np.testing.assert_array_equal(unique[found], pool[index])
 
 
+def test_distinct_crops_of_no_instance_and_of_one_repeated_crop() -> None:
+    unique, found = distinct_crops(np.zeros((0, H, 96, 96, 3), np.uint8))
+    assert unique.shape == (0, 96, 96, 3) and found.shape == (0, H)
+    unique, found = distinct_crops(np.zeros((1, H, 96, 96, 3), np.uint8))
+    assert unique.shape == (1, 96, 96, 3) and found.tolist() == [[0] * H]
+
+
 def test_grouped_batches_cover_every_instance_once_and_share_crops() -> None:
     n = 100
     crop_index = np.arange(n)[:, None] + np.arange(H)[None, :]  # a stride-1 track
