@@ -501,13 +501,13 @@ class AppNet(AppearancePredictor):
     name = NAME
     appearance_input = "crops"
     options_type = AppNetOptions
+    option_defaults = APP_NET_DEFAULTS
     # 2: the pose head and the standardised pose targets are part of the network.
     checkpoint_format = 2
 
     def __init__(self, *, device: str | None = None, threads: int | None = None,
                  **options: Any) -> None:
-        super().__init__(device=device, threads=threads or os.cpu_count() or 1,
-                         **{**APP_NET_DEFAULTS, **options})
+        super().__init__(device=device, threads=threads, **options)
         for name in ("image_crop", "image_crop_width", "finetune_lr_scale",
                      "appearance_lr_scale"):
             if getattr(self.options, name) is None:

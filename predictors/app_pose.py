@@ -14,7 +14,6 @@ and kept in memory like DiPA's motion features.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
@@ -71,10 +70,7 @@ class AppPose(AppearancePredictor):
     name = NAME
     appearance_input = "keypoints"
 
-    def __init__(self, *, device: str | None = None, threads: int | None = None,
-                 **options: Any) -> None:
-        super().__init__(device=device, threads=threads or os.cpu_count() or 1,
-                         **{**APP_POSE_DEFAULTS, **options})
+    option_defaults = APP_POSE_DEFAULTS
 
     def build_network(self, grid: TimeGrid) -> AppearanceNetwork:
         return AppearanceNetwork(self.settings, grid, POSE_CHANNELS, self.options)

@@ -20,6 +20,7 @@ position relative to the pedestrian at t0 divided by :data:`VIEW_DISTANCE_SCALE_
 from __future__ import annotations
 
 import hashlib
+import os
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any
@@ -205,9 +206,15 @@ class AppearancePredictor(CheckpointedModel):
     appearance_input = ""
     #: Dataclass of the predictor's own options.
     options_type: type = AppearanceOptions
+    #: DiPA options whose defaults the predictor changes (given options override them).
+    option_defaults: dict[str, Any] = {}
     checkpoint_format = CHECKPOINT_FORMAT
 
-    def __init__(self, *, device: str | None = None, threads: int = 1, **options: Any) -> None:
+    def __init__(self, *, device: str | None = None, threads: int | None = None,
+                 **options: Any) -> None:
+        """``threads``: torch CPU threads (default: every core)."""
+        options = {**self.option_defaults, **options}
+        threads = threads or os.cpu_count() or 1
         self.settings, self.options = split_options(options, self.options_type, self.name)
         self.config: dict[str, Any] = {**asdict(self.settings), **asdict(self.options)}
         self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
