@@ -72,11 +72,10 @@ def _run_names(args: argparse.Namespace) -> list[str]:
         # Fewest inputs first: the trajectory predictors (cv, da, dipa) before the
         # appearance ones, so that app_net's warm start finds dipa's checkpoint and does
         # not train the same DiPA again; a plugin that fails to load goes last.
-        rows = registry.listing(builtin_only=args.builtin_only)
-        order = {row.plugin.name: (len(row.inputs) if row.inputs is not None else 99)
-                 for row in rows}
-        return sorted(registry.names(builtin_only=args.builtin_only),
-                      key=lambda name: (order.get(name, 99), name))
+        order: dict[str, int] = {}
+        for row in registry.listing(builtin_only=args.builtin_only):
+            order[row.plugin.name] = len(row.inputs) if row.inputs is not None else 99
+        return sorted(order, key=lambda name: (order[name], name))
     for name in args.predictor:
         registry.resolve(name, builtin_only=args.builtin_only)  # fail early on a typo
     return args.predictor

@@ -189,3 +189,13 @@ def test_pedbench_home_naming_a_file_is_one_sentence(capsys, tmp_path, monkeypat
     code, _, err = _main(capsys, *verb)
     assert code == 1
     assert err.strip() == f"pedbench: error: PEDBENCH_HOME {home} is a file; it must name a folder"
+
+
+def test_run_all_takes_the_trajectory_predictors_first():
+    """Fewest inputs first, so that app_net's warm start finds dipa's checkpoint."""
+    import argparse
+
+    from benchmark.cli import _run_names
+
+    names = _run_names(argparse.Namespace(predictor=["all"], builtin_only=True))
+    assert names == ["cv", "da", "dipa", "app_pose", "app_net"]
