@@ -419,11 +419,12 @@ def distinct_crops(crops: np.ndarray) -> tuple[np.ndarray, NDArrayI64]:
     and the (B, H) index of each frame's crop among them (exact byte equality).
 
     Sorting whole crops is slow where most are repeated (a stride-1 batch holds each crop up
-    to H times, and equal crops compare to their last byte): 47 % of app_net's inference on
-    the stride-1 test split. So the crops are grouped by an evenly spaced sample of their
-    bytes, each group checked byte for byte against its first member, and only the groups'
-    first members sorted whole; where a check fails the whole crops are sorted. Either way
-    the result is that of sorting the whole crops."""
+    to H times, and equal crops compare to their last byte); with the sort below app_net
+    predicts the stride-1 test split at 1,557 instances/s instead of 836 on an AVX2 machine
+    (perf/RESULTS.md, ``perf/bench_app_net.py``). So the crops are grouped by an evenly
+    spaced sample of their bytes, each group checked byte for byte against its first
+    member, and only the groups' first members sorted whole; where a check fails the whole
+    crops are sorted. Either way the result is that of sorting the whole crops."""
     b, h = crops.shape[:2]
     flat = np.ascontiguousarray(crops).reshape(b * h, math.prod(crops.shape[2:]))
     step = max(1, flat.shape[1] // _SAMPLED_BYTES)
