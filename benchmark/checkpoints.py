@@ -32,6 +32,7 @@ import shutil
 import sys
 import time
 import uuid
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -86,13 +87,20 @@ def check_seed(seed: object) -> int:
     return seed
 
 
-def training_key(dataset: Dataset, plugin: PluginInfo, predictor: object, seed: int) -> dict:
-    return {
+def training_key(dataset: Dataset, plugin: PluginInfo, predictor: object, seed: int,
+                 required: Mapping[str, CheckpointState] | None = None) -> dict:
+    """What a checkpoint was trained from: data, predictor, config, seed and, for a
+    predictor that builds on others, the hash of each required checkpoint (so a retrained
+    requirement retrains its dependents)."""
+    key = {
         "dataset": {"name": dataset.name, "fingerprint": dataset.fingerprint},
         "predictor": {"name": plugin.name, "distribution": plugin.distribution,
                       "version": plugin.version, "config": predictor_config(predictor)},
         "seed": seed,
     }
+    if required:
+        key["required"] = {name: state.sha256 for name, state in sorted(required.items())}
+    return key
 
 
 def _read(path: Path) -> dict | None:
@@ -123,16 +131,24 @@ def ensure_trained(
     retrain: bool = False,
     log=None,
     default_config: dict | None = None,
+    required: Mapping[str, CheckpointState] | None = None,
 ) -> CheckpointState:
     """Load the matching checkpoint, or train one (resuming an interrupted run) and save it;
     the checkpoint folder is replaced only by a complete successor.
 
     ``default_config`` (the config of the predictor built without options) puts any other
     config or seed in a folder of its own (:func:`variant_name`); without it every setting
-    shares the predictor's one folder."""
+    shares the predictor's one folder. ``required`` holds the finished checkpoints of the
+    predictors this one declares in ``requires``; their folders reach ``fit`` as
+    ``required``."""
     log = log or (lambda message: print(message, file=sys.stderr))
     seed = check_seed(seed)
-    key = training_key(dataset, plugin, predictor, seed)
+    required = dict(required or {})
+    accepted = inspect.signature(predictor.fit).parameters
+    if required and "required" not in accepted:
+        raise PedbenchError(f"predictor {plugin.describe()} declares requires "
+                            f"({', '.join(required)}) but its fit takes no 'required' argument")
+    key = training_key(dataset, plugin, predictor, seed, required)
     variant = variant_name(key["predictor"]["config"], seed, default_config)
     directory = checkpoint_dir(dataset, plugin.name, variant)
     staging = training_dir(directory)
@@ -155,8 +171,10 @@ def ensure_trained(
     write_json_atomic(staging / TRAINING_KEY, key)
     started = time.perf_counter()
     kwargs: dict[str, Any] = {"seed": seed, "progress": progress}
-    if "workdir" in inspect.signature(predictor.fit).parameters:
+    if "workdir" in accepted:
         kwargs["workdir"] = staging
+    if "required" in accepted:
+        kwargs["required"] = {name: state.directory for name, state in required.items()}
     predictor.fit(dataset.split("train"), dataset.split("val"), **kwargs)
     predictor.save(staging)
     train_s = time.perf_counter() - started

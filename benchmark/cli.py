@@ -69,16 +69,21 @@ def _run_names(args: argparse.Namespace) -> list[str]:
     from benchmark import registry
 
     if args.predictor == ["all"]:
-        # Fewest inputs first: the trajectory predictors (cv, da, dipa) before the
-        # appearance ones, so that app_net's warm start finds dipa's checkpoint and does
-        # not train the same DiPA again; a plugin that fails to load goes last.
-        order: dict[str, int] = {}
-        for row in registry.listing(builtin_only=args.builtin_only):
-            order[row.plugin.name] = len(row.inputs) if row.inputs is not None else 99
-        return sorted(order, key=lambda name: (order[name], name))
+        # Every predictor after those it requires, so that a required checkpoint is trained
+        # (and recorded) by its own run first; a plugin that fails to load goes last.
+        return registry.run_order(registry.listing(builtin_only=args.builtin_only))
     for name in args.predictor:
         registry.resolve(name, builtin_only=args.builtin_only)  # fail early on a typo
     return args.predictor
+
+
+def _seeds(args: argparse.Namespace) -> list[int]:
+    if args.seed is not None and args.seeds is not None:
+        raise PedbenchError("--seed names one training seed and --seeds a count of them "
+                            "(seeds 0 to N - 1); give one of the two")
+    if args.seed is not None:
+        return [args.seed]
+    return list(range(args.seeds or 1))
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -92,54 +97,74 @@ def cmd_run(args: argparse.Namespace) -> int:
                             "separately")
     base = runner.RunConfig(
         predictor=names[0], dataset=args.dataset, results_dir=_results_dir(args),
-        config=config, seed=args.seed, retrain=args.retrain,
+        config=config, seed=_seeds(args)[0], retrain=args.retrain,
         progress=not args.no_progress, builtin_only=args.builtin_only,
     )
     dataset = resolve_dataset(args.dataset, progress=base.progress)
-    if len(names) == 1:
+    jobs = runner.plan_jobs(names, _seeds(args), config=config,
+                            builtin_only=args.builtin_only)
+    if len(jobs) == 1:
+        job = jobs[0]
         try:
-            outcome = runner.run(base, dataset)
+            with runner.plugin_output_to_stderr():
+                outcome = runner.run(replace(base, predictor=job.predictor, seed=job.seed),
+                                     dataset)
         except runner.SkipPredictor as exc:
-            print(f"pedbench: skipping {names[0]}: {exc}", file=sys.stderr)
+            print(f"pedbench: skipping {job.label}: {exc}", file=sys.stderr)
             return 0
+        except (PedbenchError, KeyboardInterrupt):
+            raise
+        except BaseException as exc:  # a plugin's own failure, SystemExit included
+            if args.debug:
+                raise
+            raise PedbenchError(runner.failure_sentence(job, exc)) from None
         _print_run(outcome.record, outcome.path, args)
         return 0
-    # Several predictors: each in a fresh process, so that none runs in the memory and
-    # library state an earlier one left (after app_net's training in the same process
-    # app_pose trained in 302.7 s, after only its evaluation in 227.3 s; perf/RESULTS.md)
-    # and each one's memory is returned when it ends.
+    return _run_jobs(jobs, replace(base, dataset=dataset.path), args)
+
+
+def _run_jobs(jobs: list[Any], base: Any, args: argparse.Namespace) -> int:
+    """Several predictors or seeds: each job in a fresh process, so that none runs in the
+    memory and library state an earlier one left, and a plugin that exits, crashes or
+    raises cannot take the others down. A job whose required job failed is not run."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
 
+    from benchmark import runner
     from benchmark.results import read_record
 
-    failures = 0
-    with ProcessPoolExecutor(max_workers=1, max_tasks_per_child=1,
-                             mp_context=multiprocessing.get_context("spawn")) as pool:
-        for name in names:
-            cfg = replace(base, predictor=name, dataset=dataset.path)
-            status, detail = pool.submit(_run_one, cfg).result()
-            if status == "skip":
-                print(f"pedbench: skipping {name}: {detail}", file=sys.stderr)
-            elif status == "error":
-                failures += 1
-                print(f"pedbench: error: {name}: {detail}", file=sys.stderr)
-            else:
-                _print_run(read_record(Path(detail)), Path(detail), args)
-    return 1 if failures else 0
-
-
-def _run_one(cfg: Any) -> tuple[str, str]:
-    """One predictor's run in a worker process: ("ok", record path), ("skip", reason) or
-    ("error", message)."""
-    from benchmark import runner
-
-    try:
-        return "ok", str(runner.run(cfg).path)
-    except runner.SkipPredictor as exc:
-        return "skip", str(exc)
-    except PedbenchError as exc:
-        return "error", str(exc)
+    context = multiprocessing.get_context("spawn")
+    outcome: dict[Any, str] = {}  # job -> "ok", "skipped", "failed" or "not run"
+    problems: list[str] = []
+    for job in jobs:
+        blocked = [need for need in job.needs if outcome.get(need) not in (None, "ok")]
+        if blocked:
+            outcome[job] = "not run"
+            why = f"{job.label} not run: it requires {blocked[0].label}, which " \
+                  f"{'was ' if outcome[blocked[0]] != 'failed' else ''}{outcome[blocked[0]]}"
+            problems.append(why)
+            print(f"pedbench: {why}", file=sys.stderr)
+            continue
+        cfg = replace(base, predictor=job.predictor, seed=job.seed)
+        with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
+            try:
+                status, detail = pool.submit(runner.run_job, cfg, args.debug).result()
+            except BrokenProcessPool:
+                status, detail = "error", runner.failure_sentence(
+                    job, None, "the process running it ended without a result")
+        if status == "skip":
+            outcome[job] = "skipped"
+            print(f"pedbench: skipping {job.label}: {detail}", file=sys.stderr)
+        elif status == "error":
+            outcome[job] = "failed"
+            problems.append(detail.splitlines()[-1] if not args.debug else detail)
+            print(f"pedbench: error: {detail}", file=sys.stderr)
+        else:
+            outcome[job] = "ok"
+            _print_run(read_record(Path(detail)), Path(detail), args)
+    print(runner.summary_line(outcome), file=sys.stderr)
+    return 1 if any(state in ("failed", "not run") for state in outcome.values()) else 0
 
 
 def _print_run(record: Any, path: Path, args: argparse.Namespace) -> None:
@@ -158,7 +183,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                            progress=not args.no_progress, builtin_only=args.builtin_only)
     dataset, plugin, predictor = runner.prepare(cfg)
     require_trainable(predictor, plugin.name)
-    state = runner.trained(cfg, dataset, plugin, predictor)
+    state = runner.checkpoint_for(cfg, dataset, plugin, predictor)
     verb = f"trained in {state.train_s:.1f} s" if state.trained_now else "already trained"
     print(f"{plugin.name}: {verb}; checkpoint {state.directory} (sha256 {state.sha256[:12]})")
     return 0
@@ -236,7 +261,7 @@ def cmd_show(args: argparse.Namespace) -> int:
                            config=_predictor_config(args), seed=args.seed,
                            progress=not args.no_progress, builtin_only=args.builtin_only)
     dataset, plugin, predictor = runner.prepare(cfg)
-    runner.trained(cfg, dataset, plugin, predictor)
+    runner.checkpoint_for(cfg, dataset, plugin, predictor)
     split = dataset.split(args.split)
     rows = np.flatnonzero(split.instance_ids == args.instance)
     if rows.size == 0:
@@ -376,6 +401,17 @@ def _seed(text: str) -> int:
     return value
 
 
+def _seed_count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number of seeds, at least 1, "
+                                         f"got {text!r}")
+    return value
+
+
 def _frame_step(text: str) -> int | None:
     if text == "any":
         return None
@@ -441,8 +477,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--predictor", action="append", required=True,
                    help="predictor name, repeatable, or 'all'")
     _add_common(p, results=True, train=True)
+    p.add_argument("--seeds", type=_seed_count, metavar="N",
+                   help="train and score seeds 0 to N - 1 of each learned predictor, one "
+                   "record each (default 1; --seed S instead runs the one seed S)")
     p.add_argument("--no-intervals", action="store_true", help="print values only")
-    p.set_defaults(func=cmd_run)
+    p.set_defaults(func=cmd_run, seed=None)
 
     p = sub.add_parser("train", help="train only")
     p.add_argument("--predictor", required=True)
@@ -570,6 +609,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    interrupted = _watch_interrupts()
     try:
         return args.func(args)
     except PedbenchError as exc:
@@ -578,8 +618,39 @@ def main(argv: list[str] | None = None) -> int:
         print(f"pedbench: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
+        if not interrupted():  # raised by code, not by Ctrl-C: resuming cannot help
+            if args.debug:
+                raise
+            print("pedbench: error: KeyboardInterrupt raised without an interrupt signal "
+                  "(by a predictor plugin?); --debug shows where", file=sys.stderr)
+            return 1
         print("pedbench: interrupted; re-run the same command to resume", file=sys.stderr)
         return 130
+
+
+_SIGINTS: list[int] = []
+
+
+def _note_interrupt(signum, frame) -> None:
+    _SIGINTS.append(signum)
+    import signal
+
+    signal.default_int_handler(signum, frame)
+
+
+def _watch_interrupts():
+    """Note each SIGINT before Python turns it into KeyboardInterrupt, so that an interrupt
+    from the keyboard can be told from a KeyboardInterrupt a plugin raises; returns a
+    function saying whether one came."""
+    import signal
+    import threading
+
+    _SIGINTS.clear()
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGINT) not in (signal.default_int_handler, _note_interrupt):
+        return lambda: True  # someone else handles SIGINT: trust every KeyboardInterrupt
+    signal.signal(signal.SIGINT, _note_interrupt)
+    return lambda: bool(_SIGINTS)
 
 
 if __name__ == "__main__":

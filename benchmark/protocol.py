@@ -10,10 +10,10 @@ prediction time t0 (the last history step), covariances in square metres.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -133,10 +133,20 @@ class TrainingSplit(Protocol):
 
 @runtime_checkable
 class TrainablePredictor(Predictor, Protocol):
-    """A predictor that learns. The harness calls ``fit`` when no checkpoint exists.
+    """A predictor that learns. The harness calls ``fit`` when no checkpoint exists for the
+    dataset, options and seed.
 
     ``fit`` may also accept ``workdir: Path`` (a folder the harness keeps between runs, for
-    resuming an interrupted training); the harness passes it only when the signature names it.
+    resuming an interrupted training) and ``required: Mapping[str, Path]``; the harness
+    passes each only when the signature names it.
+
+    A predictor that builds on another one's training declares it in ``requires``
+    (:func:`requirements`): a mapping from the required predictor's registered name to the
+    options it must be created with, e.g. ``{"dipa": {...}}`` for a network that warm-starts
+    from DiPA. The harness trains each required predictor first, on the same dataset with
+    the same seed and those options, and passes ``required={name: checkpoint folder}`` to
+    ``fit``; the predictor loads what it needs from there with the required predictor's own
+    ``load``. No predictor looks for another's checkpoint in the harness's folders.
     """
 
     def fit(self, train: TrainingSplit, val: TrainingSplit, *, seed: int, progress: bool) -> None:
@@ -162,6 +172,18 @@ class PredictorError(PedbenchError):
 def is_trainable(predictor: object) -> bool:
     """True when ``predictor`` implements fit, save and load."""
     return all(callable(getattr(predictor, name, None)) for name in ("fit", "save", "load"))
+
+
+def requirements(predictor: object) -> dict[str, dict[str, Any]]:
+    """The predictor's ``requires``: required predictor name -> the options to create it
+    with; ``{}`` when it declares none. A malformed declaration raises PredictorError."""
+    declared = getattr(predictor, "requires", None) or {}
+    if not isinstance(declared, Mapping) or not all(
+            isinstance(k, str) and isinstance(v, Mapping) for k, v in declared.items()):
+        raise PredictorError(
+            f"predictor {type(predictor).__name__}: requires must map predictor names to "
+            f"option dicts, got {declared!r}")
+    return {name: dict(options) for name, options in declared.items()}
 
 
 def validate_forecast(forecast: object, history: History, predictor_name: str) -> Forecast:

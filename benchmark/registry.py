@@ -27,7 +27,7 @@ from importlib import metadata
 from typing import Any
 
 from benchmark.errors import RegistryError
-from benchmark.protocol import INPUT_NAMES, Predictor, is_trainable
+from benchmark.protocol import INPUT_NAMES, Predictor, PredictorError, is_trainable, requirements
 
 ENTRY_POINT_GROUP = "pedbench.predictors"
 DISABLE_ENV = "PEDBENCH_DISABLE_PLUGIN_AUTOLOAD"
@@ -67,14 +67,16 @@ class PluginInfo:
 class PredictorListing:
     """A registered predictor after trying to import and create it with its defaults.
 
-    ``inputs`` and ``trains`` are None exactly when ``error`` is set; ``error`` is one line
-    (exception type and message, or why the name is ambiguous).
+    ``inputs``, ``trains`` and ``requires`` (the names of the predictors it builds on) are
+    None exactly when ``error`` is set; ``error`` is one line (exception type and message,
+    or why the name is ambiguous).
     """
 
     plugin: PluginInfo
     inputs: frozenset[str] | None
     trains: bool | None
     error: str | None
+    requires: tuple[str, ...] | None = None
 
 
 def _entry_points() -> Sequence[metadata.EntryPoint]:
@@ -248,11 +250,30 @@ def default_config(info: PluginInfo) -> dict[str, Any]:
 def _listing_of(info: PluginInfo) -> PredictorListing:
     try:
         predictor = _instantiate(info, {})
-    except RegistryError as exc:
+        requires = tuple(sorted(requirements(predictor)))
+    except (RegistryError, PredictorError) as exc:
         cause = exc.__cause__
         error = _one_line(cause) if cause is not None else str(exc)
         return PredictorListing(info, None, None, error)
-    return PredictorListing(info, frozenset(predictor.inputs), is_trainable(predictor), None)
+    return PredictorListing(info, frozenset(predictor.inputs), is_trainable(predictor), None,
+                            requires)
+
+
+def run_order(listings: Sequence[PredictorListing]) -> list[str]:
+    """The listed names with every predictor after those it ``requires``, otherwise by name;
+    a predictor that failed to load goes last. A cycle of requirements is an error."""
+    usable = {row.plugin.name: set(row.requires or ()) for row in listings if row.error is None}
+    broken = sorted({row.plugin.name for row in listings if row.error is not None})
+    order: list[str] = []
+    waiting = dict(sorted(usable.items()))
+    while waiting:
+        ready = [n for n, needs in waiting.items() if not (needs & waiting.keys())]
+        if not ready:
+            raise RegistryError("predictors require each other in a cycle: "
+                                f"{', '.join(sorted(waiting))}")
+        order.append(ready[0])
+        del waiting[ready[0]]
+    return order + [n for n in broken if n not in order]
 
 
 def listing(*, builtin_only: bool | None = None) -> list[PredictorListing]:

@@ -32,6 +32,8 @@ from benchmark.fileio import write_bytes_atomic, write_json_atomic
 
 SCHEMA_VERSION = 1
 INSTANCES_SUFFIX = ".instances.npz"
+#: Between a predictor's name and its seed in the file name of a record of seed s > 0.
+SEED_SEPARATOR = "@seed-"
 #: The evaluation sets every dataset has, in table order; a dataset may declare more, which
 #: follow these in name order (:func:`ordered_sets`).
 EVALUATION_SETS = ("full", "motion_changes")
@@ -351,11 +353,29 @@ class InstanceValues:
 # --- storage -------------------------------------------------------------------------------
 
 
-def record_path(results_dir: Path, dataset_name: str, predictor_name: str) -> Path:
+def record_path(results_dir: Path, dataset_name: str, predictor_name: str,
+                seed: int = 0) -> Path:
+    """``<results>/<dataset>/<predictor>.json`` for seed 0, ``<predictor>@seed-<s>.json``
+    for seed s (the seeds of one predictor form its run group)."""
     for label, value in (("dataset", dataset_name), ("predictor", predictor_name)):
         if not _NAME.match(value):
             raise ResultError(f"{label} name {value!r} cannot be used as a file name")
-    return Path(results_dir) / dataset_name / f"{predictor_name}.json"
+    stem = predictor_name if seed == 0 else f"{predictor_name}{SEED_SEPARATOR}{seed}"
+    return Path(results_dir) / dataset_name / f"{stem}.json"
+
+
+def parse_record_name(path: Path) -> tuple[str, int] | None:
+    """(predictor, seed) that a record file's name stands for, or None for a name that is
+    not a record's."""
+    stem = Path(path).name.removesuffix(".json")
+    if stem == Path(path).name or stem.endswith(INSTANCES_SUFFIX.removesuffix(".npz")):
+        return None
+    name, sep, seed = stem.partition(SEED_SEPARATOR)
+    if not sep:
+        return name, 0
+    if not seed.isdigit() or seed != str(int(seed)) or int(seed) == 0:
+        return None
+    return name, int(seed)
 
 
 def instances_path(path: Path) -> Path:

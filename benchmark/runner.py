@@ -8,7 +8,9 @@ for bootstrap intervals and paired comparisons, and one result record is written
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import sys
 import time
 from collections.abc import Iterator, Mapping
@@ -25,7 +27,7 @@ from benchmark.checkpoints import CheckpointState, ensure_trained
 from benchmark.data.catalog import resolve_dataset
 from benchmark.data.format import Dataset, Split
 from benchmark.errors import PedbenchError
-from benchmark.protocol import Forecast, is_trainable, validate_forecast
+from benchmark.protocol import Forecast, is_trainable, requirements, validate_forecast
 from benchmark.results import (
     Calibration,
     DatasetEntry,
@@ -114,14 +116,35 @@ def check_test_split(dataset: Dataset, inputs: frozenset[str]) -> None:
                         f"to evaluate: {why}")
 
 
-def trained(cfg: RunConfig, dataset: Dataset, plugin, predictor) -> CheckpointState | None:
+def checkpoint_for(cfg: RunConfig, dataset: Dataset, plugin, predictor) -> CheckpointState | None:
+    """Load the predictor's checkpoint for the dataset, options and seed, training it (and
+    first every predictor it declares in ``requires``, with the same seed) when there is
+    none; None for a predictor that does not learn."""
     if not is_trainable(predictor):
         return None
+    return _ensure(cfg, dataset, plugin, predictor, chain=(plugin.name,),
+                   default=None if cfg.config else registry.predictor_config(predictor))
+
+
+def _ensure(cfg: RunConfig, dataset: Dataset, plugin, predictor, *, chain: tuple[str, ...],
+            default: dict | None) -> CheckpointState:
+    required: dict[str, CheckpointState] = {}
+    for name, options in requirements(predictor).items():
+        if name in chain:
+            raise PedbenchError(f"predictor {plugin.describe()} requires {name!r}, which "
+                                f"requires it in turn ({' -> '.join((*chain, name))})")
+        needed_plugin, needed = registry.create(name, options, builtin_only=cfg.builtin_only)
+        if not is_trainable(needed):
+            raise PedbenchError(f"predictor {plugin.describe()} requires {name!r}, which "
+                                "does not train, so there is no checkpoint to hand over")
+        required[name] = _ensure(cfg, dataset, needed_plugin, needed, chain=(*chain, name),
+                                 default=registry.default_config(needed_plugin))
     # Options that change nothing trained (threads, device) keep the default folder.
-    default = registry.default_config(plugin) if cfg.config else registry.predictor_config(
-        predictor)
+    if default is None:
+        default = registry.default_config(plugin)
     return ensure_trained(dataset, plugin, predictor, seed=cfg.seed, progress=cfg.progress,
-                          retrain=cfg.retrain, log=_log, default_config=default)
+                          retrain=cfg.retrain and plugin.name == chain[0], log=_log,
+                          default_config=default, required=required)
 
 
 def forecasts(
@@ -234,7 +257,7 @@ def run(cfg: RunConfig, dataset: Dataset | None = None) -> RunOutcome:
     started = time.perf_counter()
     dataset, plugin, predictor = prepare(cfg, dataset)
     check_test_split(dataset, frozenset(predictor.inputs))
-    checkpoint = trained(cfg, dataset, plugin, predictor)
+    checkpoint = checkpoint_for(cfg, dataset, plugin, predictor)
     scores = score(dataset, predictor, plugin.name, progress=cfg.progress)
     predict_s = scores.predict_s
     by_set, instances = evaluations(scores, dataset)
@@ -260,9 +283,115 @@ def run(cfg: RunConfig, dataset: Dataset | None = None) -> RunOutcome:
             total_s=round(time.perf_counter() - started, 3),
             device=str(getattr(predictor, "device", "cpu")),
         ),
-        seed=cfg.seed,
+        seed=cfg.seed if checkpoint else 0,
         pedbench_version=__version__,
         created=datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
     )
-    path = record_path(cfg.results_dir or paths.results_dir(), dataset.name, plugin.name)
+    path = record_path(cfg.results_dir or paths.results_dir(), dataset.name, plugin.name,
+                       cfg.seed if checkpoint else 0)
     return RunOutcome(write_record(path, record, instances), path, checkpoint)
+
+
+# --- several predictors and seeds --------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Job:
+    """One record to make: a predictor at one training seed, after the jobs it ``needs``
+    (the same seed of each requested predictor it requires)."""
+
+    predictor: str
+    seed: int
+    needs: tuple[Job, ...] = ()
+    trains: bool = True
+
+    @property
+    def label(self) -> str:
+        return f"{self.predictor} seed {self.seed}" if self.trains else self.predictor
+
+
+def plan_jobs(names: list[str], seeds: list[int], *, config: Mapping[str, Any] | None = None,
+              builtin_only: bool | None = None) -> list[Job]:
+    """The jobs of a run of ``names`` at ``seeds``, every job after those it needs. A
+    predictor that does not learn gets one job (its record stands for every seed); one
+    that cannot be created gets one job, which fails with the reason when it runs."""
+    declared: dict[str, tuple[bool, tuple[str, ...]]] = {}
+    for name in names:
+        try:
+            _, predictor = registry.create(name, config or {}, builtin_only=builtin_only)
+            declared[name] = (is_trainable(predictor), tuple(requirements(predictor)))
+        except PedbenchError:
+            declared[name] = (False, ())
+    ordered: list[str] = []
+    waiting = list(dict.fromkeys(names))
+    while waiting:
+        ready = next((n for n in waiting
+                      if not set(declared[n][1]) & set(waiting) - {n}), waiting[0])
+        ordered.append(ready)
+        waiting.remove(ready)
+    jobs: dict[tuple[str, int], Job] = {}
+    for name in ordered:
+        trains, requires = declared[name]
+        for seed in (seeds if trains else [0]):
+            needs = tuple(jobs[(r, seed)] for r in requires if (r, seed) in jobs)
+            jobs[(name, seed)] = Job(name, seed, needs, trains)
+    return list(jobs.values())
+
+
+@contextlib.contextmanager
+def plugin_output_to_stderr() -> Iterator[None]:
+    """Send what a predictor prints to stdout to stderr, so the tables on stdout stay
+    clean."""
+    with contextlib.redirect_stdout(sys.stderr):
+        yield
+
+
+def failure_sentence(job: Job, exc: BaseException | None, what: str | None = None) -> str:
+    """One sentence naming the job, the distribution that provides its predictor and what
+    went wrong."""
+    try:
+        who = registry.resolve(job.predictor).describe()
+    except PedbenchError:
+        who = repr(job.predictor)
+    if what is None:
+        text = " ".join(str(exc).split())
+        what = f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+    seed = f" at seed {job.seed}" if job.trains else ""
+    return f"predictor {who}{seed} failed: {what} (--debug shows the traceback)"
+
+
+def run_job(cfg: RunConfig, debug: bool = False) -> tuple[str, str]:
+    """One job in a worker process: ("ok", record path), ("skip", reason) or ("error",
+    one sentence; with ``debug`` the traceback before it). Whatever the predictor raises,
+    exits with or prints, the worker answers and its stdout goes to stderr."""
+    import traceback
+
+    try:
+        sys.stdout.flush()
+        os.dup2(sys.stderr.fileno(), sys.stdout.fileno())
+    except (AttributeError, OSError, ValueError):  # no real file descriptors (tests)
+        pass
+    job = Job(cfg.predictor, cfg.seed)
+    try:
+        with plugin_output_to_stderr():
+            return "ok", str(run(cfg).path)
+    except SkipPredictor as exc:
+        return "skip", str(exc)
+    except PedbenchError as exc:
+        detail = f"{job.label}: {exc}"
+    except BaseException as exc:  # noqa: B036 - a plugin may raise SystemExit or worse
+        detail = failure_sentence(job, exc)
+    if debug:
+        detail = traceback.format_exc() + detail
+    return "error", detail
+
+
+def summary_line(outcome: Mapping[Job, str]) -> str:
+    """``pedbench: ran 4 of 6; failed: app_pose seed 1; not run: app_net seed 1``."""
+    ran = [j for j, state in outcome.items() if state == "ok"]
+    parts = [f"pedbench: ran {len(ran)} of {len(outcome)}"]
+    for state in ("skipped", "failed", "not run"):
+        jobs = [j.label for j, s in outcome.items() if s == state]
+        if jobs:
+            parts.append(f"{state}: {', '.join(jobs)}")
+    return "; ".join(parts)

@@ -52,9 +52,10 @@ Training has up to four stages, in one ``fit``, each resumable from its own subf
    the appearance branch overfits the few hundred training pedestrians (train loss falling
    while val loss rises from epoch ~25: clothing and build identify the few hundred
    training pedestrians) before the trajectory part has converged, and early stopping
-   returns a network whose modes are worse than DiPA's on every set. A finished ``dipa``
-   training the harness keeps beside this checkpoint is taken instead of training the same
-   DiPA again (:func:`_start_from_dipa_checkpoint`).
+   returns a network whose modes are worse than DiPA's on every set. The predictor
+   declares ``requires = {"dipa": <its DiPA options>}``, so the harness trains that
+   ``dipa`` with the same seed first and hands over its checkpoint, which is loaded instead
+   of training the same DiPA again; called without it, ``fit`` trains the DiPA itself.
 3. **Appearance network on the frozen CNN** (DiPA's ``epochs`` and ``patience``): every
    distinct train and val crop is encoded once by the frozen CNN (eval mode); the temporal
    convolutions (and the projection, with ``image_input=features``) train on those cached
@@ -122,9 +123,7 @@ shuffled per epoch; at inference the distinct crops of a History are found by th
 from __future__ import annotations
 
 import math
-import os
-import shutil
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -145,6 +144,7 @@ from predictors.appearance import (
     warm_start,
 )
 from predictors.checkpoints import TimeGrid
+from predictors.dipa import NAME as DIPA
 from predictors.dipa import AgentFrames, ConfigError, DiPA, MixtureObjective
 from predictors.layers import MixtureOutput, merge_mixtures
 from predictors.mobilenet import (
@@ -154,7 +154,13 @@ from predictors.mobilenet import (
     MobileNetV3Small,
     load_torchvision_weights,
 )
-from predictors.training import LOG_FILE, RESUME_FILE, TensorBatches, seeded, train_model
+from predictors.training import (
+    TensorBatches,
+    TrainingError,
+    TrainingSummary,
+    seeded,
+    train_model,
+)
 
 NAME = "app_net"
 #: Pose targets of stage 1 (:func:`pose_targets`) and per-frame channels of the keypoint
@@ -388,28 +394,6 @@ class HeadsObjective(MixtureObjective):
                             for output in model.head_outputs(*batch[:-1])]).mean()
 
 
-def _start_from_dipa_checkpoint(workdir: Path) -> None:
-    """Copy the ``dipa`` predictor's training state into the warm start's folder ``workdir``
-    when it has none yet, so that a DiPA the harness has already trained is not trained a
-    second time.
-
-    The harness keeps ``dipa``'s checkpoint (its folder holds the state of the training
-    that made it) beside this predictor's: ``workdir`` is ``<dataset>/.app_net.training/
-    trajectory``, that checkpoint ``<dataset>/dipa``. :meth:`DiPA.fit` resumes from a state
-    only if its key (config, seed, data and training options) is its own, and a finished
-    one trains no further, so the warm start is then that checkpoint's network exactly;
-    a state of any other DiPA is discarded and DiPA trains from scratch as before."""
-    target, source = workdir / RESUME_FILE, workdir.parent.parent / "dipa"
-    if target.exists() or not (source / RESUME_FILE).is_file():
-        return
-    workdir.mkdir(parents=True, exist_ok=True)
-    for name in (LOG_FILE, RESUME_FILE):  # the state last: it is what DiPA.fit looks for
-        if (source / name).is_file():
-            temporary = workdir / f".{name}.copy"
-            shutil.copyfile(source / name, temporary)
-            os.replace(temporary, workdir / name)
-
-
 #: Bytes of each crop compared first when grouping crops (:func:`distinct_crops`).
 _SAMPLED_BYTES = 512
 
@@ -589,10 +573,19 @@ class AppNet(AppearancePredictor):
                                   batch_size=self.settings.batch_size,
                                   group=self.options.windows_per_group, shuffle=shuffle)
 
+    @property
+    def requires(self) -> dict[str, dict[str, Any]]:
+        """With ``warm_start``: the ``dipa`` predictor with this predictor's DiPA options,
+        whose finished checkpoint stage 2 starts from."""
+        return {DIPA: asdict(self.settings)} if self.options.warm_start else {}
+
     def fit(self, train: TrainingSplit, val: TrainingSplit, *, seed: int = 0,
-            progress: bool = True, workdir: Path | None = None) -> None:
+            progress: bool = True, workdir: Path | None = None,
+            required: Mapping[str, Path] | None = None) -> None:
         """Train in the stages of the module docstring, stopping each early on ``val``;
-        every stage resumes from its own subfolder of ``workdir``."""
+        every stage resumes from its own subfolder of ``workdir``. ``required`` may hold the
+        finished checkpoint folder of the ``dipa`` of :attr:`requires`, trained with the
+        same seed; without it the warm start trains that DiPA here."""
         grid = self._check_splits(train, val)
         key = _key(self, grid, train, val)
         folder = None if workdir is None else Path(workdir)
@@ -614,7 +607,8 @@ class AppNet(AppearancePredictor):
                                                  progress, summaries)
             if self.options.warm_start:
                 summaries["trajectory"] = self._train_trajectory(
-                    network, train, val, seed, stage("trajectory"), progress)
+                    network, train, val, seed, stage("trajectory"), progress,
+                    (required or {}).get(DIPA))
                 network.dipa_lr_scale = self.options.trajectory_lr_scale
             encoded = self._encode_crops(network, train_batches, val_batches, estimators)
             heads = _heads(network)
@@ -714,18 +708,29 @@ class AppNet(AppearancePredictor):
 
     def _train_trajectory(self, network: AppearanceNetwork | MergedHeads, train: TrainingSplit,
                           val: TrainingSplit, seed: int, workdir: Path | None,
-                          progress: bool) -> Any:
-        """Stage 2, the warm start: the ``dipa`` predictor itself, fitted with the same
-        options, seed and data (one thread, as ``dipa`` trains by default), so the network
-        starts from the very DiPA that ``pedbench run --predictor dipa`` gives; then copied
-        in (:func:`predictors.appearance.warm_start`)."""
+                          progress: bool, checkpoint: Path | None) -> Any:
+        """Stage 2, the warm start: the ``dipa`` predictor with the same options, seed and
+        data, loaded from its finished ``checkpoint`` (the harness's, see :attr:`requires`)
+        or, without one, fitted here (one thread, as ``dipa`` trains by default); either way
+        the network starts from the very DiPA that ``pedbench run --predictor dipa`` gives,
+        copied in by :func:`predictors.appearance.warm_start`."""
         dipa = DiPA(device=str(self.device), **asdict(self.settings))
-        if workdir is not None:
-            _start_from_dipa_checkpoint(Path(workdir))
-        dipa.fit(train, val, seed=seed, progress=progress, workdir=workdir)
+        if checkpoint is None:
+            dipa.fit(train, val, seed=seed, progress=progress, workdir=workdir)
+            summary = dipa.summary
+        else:
+            dipa.load(Path(checkpoint))
+            if dipa.training.get("seed") != seed:
+                raise TrainingError(f"{self.name}: the dipa checkpoint in {checkpoint} was "
+                                    f"trained with seed {dipa.training.get('seed')!r}, this "
+                                    f"training has seed {seed}")
+            done = dipa.training  # how that training went, as its checkpoint records it
+            summary = TrainingSummary(done["epochs_run"], done["best_epoch"] - 1,
+                                      done["best_val_loss"], stopped_early=False,
+                                      resumed_from_epoch=done["epochs_run"])
         for head in _heads(network):
             warm_start(head, dipa.network)
-        return dipa.summary
+        return summary
 
     def _encode_crops(self, network: AppearanceNetwork | MergedHeads,
                       train: GroupedCropBatches, val: GroupedCropBatches,

@@ -74,7 +74,7 @@ def test_several_predictors_run_each_in_a_fresh_process(capsys, dataset, tmp_pat
                            "--results", str(results))
     assert code == 0, err
     assert out.count("Full 1 s") == 2
-    assert "pedbench: skipping app_pose:" in err
+    assert "pedbench: skipping app_pose seed 0:" in err
     assert sorted(p.name for p in (results / "tiny").glob("*.json")) == ["cv.json", "da.json"]
 
 
@@ -191,11 +191,92 @@ def test_pedbench_home_naming_a_file_is_one_sentence(capsys, tmp_path, monkeypat
     assert err.strip() == f"pedbench: error: PEDBENCH_HOME {home} is a file; it must name a folder"
 
 
-def test_run_all_takes_the_trajectory_predictors_first():
-    """Fewest inputs first, so that app_net's warm start finds dipa's checkpoint."""
+def test_run_all_puts_each_predictor_after_those_it_requires():
+    """``--predictor all`` is ordered by the ``requires`` declarations (app_net requires
+    dipa), otherwise by name; seeds of a predictor wait on the same seed of what it
+    requires."""
     import argparse
 
     from benchmark.cli import _run_names
+    from benchmark.runner import plan_jobs
 
     names = _run_names(argparse.Namespace(predictor=["all"], builtin_only=True))
-    assert names == ["cv", "da", "dipa", "app_pose", "app_net"]
+    assert names == ["app_pose", "cv", "da", "dipa", "app_net"]
+    jobs = plan_jobs(["app_net", "cv", "dipa"], [0, 1], builtin_only=True)
+    assert [j.label for j in jobs] == ["cv", "dipa seed 0", "dipa seed 1", "app_net seed 0",
+                                       "app_net seed 1"]
+    assert [n.label for n in jobs[-1].needs] == ["dipa seed 1"]
+    assert plan_jobs(["app_net"], [0], config={"warm_start": False},
+                     builtin_only=True)[0].needs == ()
+
+
+CARELESS = """
+import os
+import numpy as np
+from benchmark.protocol import Forecast
+
+class Careless:
+    inputs = frozenset({"positions"})
+
+    def __init__(self, how):
+        self.how = how
+
+    def predict(self, history):
+        if self.how == "exits":
+            raise SystemExit(0)
+        if self.how == "crashes":
+            os._exit(3)
+        if self.how == "raises":
+            raise RuntimeError("boom")
+        if self.how == "interrupts":
+            raise KeyboardInterrupt
+        print("chatty plugin output")
+        last = history.positions[:, -1]
+        steps = len(history.future_timestamps)
+        means = np.repeat(last[:, None, None], steps, axis=2)
+        return Forecast(means, None, np.ones((len(last), 1)))
+
+def exits(): return Careless("exits")
+def crashes(): return Careless("crashes")
+def raises(): return Careless("raises")
+def chatty(): return Careless("chatty")
+def interrupts(): return Careless("interrupts")
+"""
+
+
+def test_one_careless_plugin_cannot_sink_a_run_of_several(capsys, dataset, tmp_path,
+                                                          monkeypatch):
+    """A plugin that exits with status 0, ends its process, raises, or prints to stdout:
+    each failure is one line naming the predictor and its distribution, the others still
+    run and print clean tables, a summary line lists what failed, and the status is 1."""
+    site = tmp_path / "site"
+    (site / "careless_plugins").mkdir(parents=True)
+    (site / "careless_plugins" / "__init__.py").write_text(CARELESS)
+    info = site / "careless_plugins-1.0.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: careless-plugins\n"
+                                   "Version: 1.0\n")
+    (info / "entry_points.txt").write_text(
+        "[pedbench.predictors]\n" + "".join(f"{n} = careless_plugins:{n}\n" for n in
+                                            ("exits", "crashes", "raises", "chatty",
+                                             "interrupts")))
+    monkeypatch.syspath_prepend(str(site))
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(site), *sys.path]))
+    args = ["run", "--dataset", str(dataset), "--results", str(tmp_path / "results")]
+    for name in ("exits", "crashes", "raises", "chatty", "cv"):
+        args += ["--predictor", name]
+    code, out, err = _main(capsys, *args)
+    assert code == 1
+    assert out.count("Full 1 s") == 2  # chatty and cv
+    assert "chatty plugin output" not in out
+    for name, why in (("exits", "SystemExit"), ("crashes", "ended without a result"),
+                      ("raises", "RuntimeError: boom")):
+        line = next(x for x in err.splitlines() if f"'{name}' (careless-plugins 1.0)" in x)
+        assert why in line, line
+    assert err.splitlines()[-1] == "pedbench: ran 2 of 5; failed: exits, crashes, raises"
+    # Alone, in this process: a SystemExit(0) is a failure, not a silent success, and a
+    # KeyboardInterrupt no signal caused is not called an interrupt to resume from.
+    code, _, err = _main(capsys, *args[:5], "--predictor", "exits")
+    assert code == 1 and "'exits' (careless-plugins 1.0) failed: SystemExit" in err
+    code, _, err = _main(capsys, *args[:5], "--predictor", "interrupts")
+    assert code == 1 and "without an interrupt signal" in err and "resume" not in err

@@ -295,3 +295,50 @@ def test_an_empty_test_split_is_one_sentence_before_training(tmp_path, fake, sou
                                             r"is nothing to evaluate: " + re.escape(why)):
         _run(open_dataset(path), tmp_path)
     assert fake[0].fits == [], "trained for a dataset with nothing to evaluate"
+
+
+class Builds(Fake):
+    """A trainable predictor that builds on ``fake``: it declares it in ``requires`` and
+    takes its offset from the required checkpoint."""
+
+    def __init__(self, base_offset: float = 0.5, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.requires = {"fake": {"offset": base_offset}}
+
+    def fit(self, train, val, *, seed, progress, workdir=None, required=None):
+        self.fits.append({"seed": seed, "required": dict(required or {})})
+        self.offset = json.loads((required["fake"] / "model.json").read_text())["offset"]
+
+
+def test_a_required_predictor_is_trained_first_with_the_same_seed(dataset, tmp_path, fake,
+                                                                  monkeypatch):
+    """The harness trains what a predictor ``requires`` (same dataset and seed, the declared
+    options) and hands its checkpoint folder to ``fit``; the record goes to
+    ``<name>@seed-<s>.json`` for a seed s > 0, and seed 0 to ``<name>.json``."""
+    monkeypatch.setenv("PEDBENCH_HOME", str(tmp_path / "home"))
+    builds = PluginInfo(name="builds", value="tests:Builds", distribution="fake-dist",
+                        version="9.9")
+    made: list[Builds] = []
+    create = registry.create
+
+    def with_builds(name, config=None, *, builtin_only=None):
+        if name != "builds":
+            return create(name, config, builtin_only=builtin_only)
+        made.append(Builds(**(config or {})))
+        return builds, made[-1]
+
+    monkeypatch.setattr(registry, "create", with_builds)
+    monkeypatch.setattr(registry, "default_config",
+                        lambda info: Builds().config if info is builds else Fake().config)
+    outcome = _run(dataset, tmp_path, predictor="builds", seed=2)
+    assert [f["seed"] for f in fake[0].fits] == [2] and fake[0].config == {"offset": 0.5}
+    (fit,) = made[0].fits
+    assert fit["seed"] == 2 and fit["required"] == {
+        "fake": checkpoints.checkpoint_dir(dataset, "fake", checkpoints.variant_name(
+            {"offset": 0.5}, 2, {"offset": 0.0}))}
+    assert made[0].offset == 0.5
+    assert outcome.path == tmp_path / "results" / dataset.name / "builds@seed-2.json"
+    assert read_record(outcome.path).seed == 2
+    # The requirement's checkpoint is part of the dependent's key: nothing retrains now.
+    again = _run(dataset, tmp_path, predictor="builds", seed=2)
+    assert not again.checkpoint.trained_now and all(not f.fits for f in fake[1:])

@@ -238,41 +238,38 @@ def test_app_net_starts_from_the_dipa_that_the_dipa_predictor_trains(
             torch.testing.assert_close(ours[key], value, rtol=0, atol=0)
 
 
-def test_app_net_takes_the_dipa_checkpoint_beside_it_instead_of_training_dipa_again(
+def test_app_net_starts_from_the_required_dipa_checkpoint_without_training_dipa(
     cue: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Where the harness keeps a finished ``dipa`` training of the same options, seed and
-    data beside app_net's checkpoint, the warm start takes it (no DiPA epoch runs) and is
-    that network bit for bit; a dipa state of other options is ignored and DiPA trains."""
+    """app_net declares ``requires = {"dipa": <its DiPA options>}``; given that finished
+    checkpoint as ``required``, the warm start loads it (no DiPA epoch runs) and is that
+    network bit for bit. A checkpoint of another seed is refused, not silently used."""
+    from benchmark.protocol import requirements
+    from predictors.training import TrainingError
+
     dipa_options = {"epochs": 3, "batch_size": 64, "modes": 2}
     train, val = cue.split("train").subset(np.arange(256)), cue.split("val")
-    dataset_dir = tmp_path / "synthetic-0123456789ab"
-    dipa = DiPA(**dipa_options)
-    dipa.fit(train, val, seed=3, progress=False, workdir=dataset_dir / "dipa")
-    started_from = _record_warm_start(monkeypatch)
-    summaries = []
-    stage_2 = AppNet._train_trajectory
-
-    def recording_stage_2(self, *args, **kwargs):
-        summaries.append(stage_2(self, *args, **kwargs))
-        return summaries[-1]
-
-    monkeypatch.setattr(AppNet, "_train_trajectory", recording_stage_2)
     options = {"threads": 1, "pose_epochs": 1, "image_size": 16, "appearance_heads": 1,
                "finetune_epochs": 0, **dipa_options}
     seeing = AppNet(**options)
-    seeing.fit(train, val, seed=3, progress=False, workdir=dataset_dir / ".app_net.training")
-    assert summaries[-1].epochs_run == summaries[-1].resumed_from_epoch == 3
+    dipa = DiPA(**requirements(seeing)["dipa"])
+    assert dipa.settings == seeing.settings  # the DiPA part of app_net, option for option
+    dipa.fit(train, val, seed=3, progress=False)
+    dipa.save(tmp_path / "dipa")
+    assert requirements(AppNet(warm_start=False)) == {}
+
+    started_from = _record_warm_start(monkeypatch)
+    fitted = []
+    monkeypatch.setattr(DiPA, "fit", lambda *a, **k: fitted.append(a))
+    seeing.fit(train, val, seed=3, progress=False, required={"dipa": tmp_path / "dipa"})
+    assert fitted == []  # no DiPA epoch ran
+    assert seeing.training["stages"]["trajectory"]["epochs_run"] == dipa.training["epochs_run"]
     for key, value in dipa.network.state_dict().items():
         torch.testing.assert_close(started_from[key], value, rtol=0, atol=0)
-    assert (dataset_dir / ".app_net.training/trajectory/train_log.csv").read_bytes() == \
-        (dataset_dir / "dipa/train_log.csv").read_bytes()
 
-    shutil.copytree(dataset_dir / "dipa", tmp_path / "other" / "dipa")
-    again = AppNet(**{**options, "epochs": 2})
-    again.fit(train, val, seed=3, progress=False,
-              workdir=tmp_path / "other" / ".app_net.training")
-    assert (summaries[-1].resumed_from_epoch, summaries[-1].epochs_run) == (0, 2)
+    with pytest.raises(TrainingError, match="seed 3.*seed 4"):
+        AppNet(**options).fit(train, val, seed=4, progress=False,
+                              required={"dipa": tmp_path / "dipa"})
 
 
 def test_pose_targets_are_the_joints_and_cue_offsets_standardised() -> None:
