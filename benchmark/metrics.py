@@ -3,7 +3,8 @@
 Notation: instance i, mode k, future step t, horizon step h (1-based: h = 10 is the 10th
 future step, array index 9); mu_ikt the predicted mean, y_it the true position,
 Sigma_ikh the predicted 2x2 covariance, pi_ik the mode weights,
-d_ikt = ||mu_ikt - y_it||_2 and k*_i = argmax_k pi_ik (the first index on ties).
+d_ikt = ||mu_ikt - y_it||_2, k*_i = argmax_k pi_ik and k°_i = argmin_k d_ikh (the first
+index on ties for both).
 
 Per instance i at horizon h, each metric contributes
 
@@ -14,6 +15,8 @@ Per instance i at horizon h, each metric contributes
     predFDE  d_{i k*_i h}                          (the most probable mode's FDE)
     expRMS   sum_k pi_ik d_ikh^2                  (a squared distance)
     NLL      -log sum_k pi_ik N(y_ih; mu_ikh, Sigma_ikh)
+    brier-minFDE  d_{i k°_i h} + (1 - pi_{i k°_i})^2   (Argoverse 2's brier-minFDE)
+    MR       [d_{i k°_i h} > 2 m]                 (a miss of the closest mode, 0 or 1)
     RMS      d_i1h^2                              (unimodal, K = 1; a squared distance)
     ADE      (1/h) sum_{t<=h} d_i1t               (unimodal)
     FDE      d_i1h                                (unimodal)
@@ -31,8 +34,13 @@ a sum of squares that stays non-negative and finite for near-singular covariance
 far-tail errors. The mixture is combined with logsumexp over modes, so a zero weight
 (log 0 = -inf) drops its mode without producing NaN.
 
+brier-minFDE and MR follow Argoverse 2's motion-forecasting definitions: the closest mode
+k°_i is the one with the smallest final (step h) error, and MR counts a miss when that
+error exceeds :data:`MISS_THRESHOLD_M` (nuScenes prediction instead calls a miss the
+largest pointwise error over the horizon exceeding 2 m).
+
 Mode-weight calibration (multimodal forecasts, K > 1, at one horizon step h, in practice the
-last horizon): k°_i = argmin_k d_ikh is the closest mode (the first index on ties). Every
+last horizon), with k°_i the closest mode at h as above. Every
 (instance, mode) pair is one prediction "mode k is the closest one" made with confidence
 pi_ik; the N = (instances) x K pairs are put in B equal-width bins over [0, 1] (bin b holds
 b/B <= pi < (b+1)/B, the last one also pi = 1), and per bin b with n_b pairs
@@ -67,6 +75,8 @@ from benchmark.errors import PedbenchError
 from benchmark.protocol import Forecast, NDArrayF64
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
+#: A forecast misses (MR) when its closest mode ends farther than this from the truth, metres.
+MISS_THRESHOLD_M = 2.0
 #: Instances handled together by `per_instance`: big enough for numpy to run at full speed,
 #: small enough that the (n, K, T, 2) working arrays stay in cache and are reused.
 _CHUNK_VALUES = 300_000
@@ -95,7 +105,8 @@ class MetricInfo:
         stand_in: the metric of the other kind that a comparison puts beside this one, as
             the paper's table does: for a multimodal metric, the unimodal one it equals when
             K = 1 (RMS for predRMS); for a unimodal metric, the multimodal one it is compared
-            with (predRMS for RMS). None: nothing stands in (NLL).
+            with (predRMS for RMS). None: nothing stands in (NLL; MR, whose unimodal
+            counterpart, the miss of the one mode, is not a unimodal metric here).
         table: a row block of the leaderboard (the paper's Table I).
     """
 
@@ -124,6 +135,10 @@ METRICS: dict[str, MetricInfo] = {
         MetricInfo("minFDE", "m", True, 2, "mean", True, stand_in="FDE", table=True),
         MetricInfo("expRMS", "m", True, 2, "rms", True, stand_in="RMS", table=True),
         MetricInfo("NLL", "nats", True, 2, "mean", True, table=True),
+        # with one mode pi = 1, so brier-minFDE is FDE
+        MetricInfo("brier-minFDE", "m", True, 2, "mean", True, stand_in="FDE"),
+        # a unimodal miss rate is no metric of unimodal records, so MR has no stand-in
+        MetricInfo("MR", "", True, 3, "mean", True),
     )
 }  # fmt: skip
 #: Expected calibration error of the mode weights (:func:`mode_calibration`): not a mean of
@@ -230,6 +245,34 @@ def exp_rms_sq(dists: NDArray, weights: NDArray, horizon_step: int) -> NDArrayF6
     """
     at_h = dists[:, :, horizon_step - 1]
     return np.einsum("nk,nk,nk->n", weights, at_h, at_h)
+
+
+def brier_min_fde(dists: NDArray, weights: NDArray, horizon_step: int) -> NDArrayF64:
+    """(N,) distance at step h of the closest mode k°_i plus (1 - pi_{i k°_i})², the
+    brier-minFDE of Argoverse 2: a closest mode given a low weight costs up to 1 (unitless,
+    added to metres as Argoverse 2 does).
+
+    Args:
+        dists: (N, K, T) distances, metres.
+        weights: (N, K) mode weights.
+        horizon_step: h, 1-based.
+    """
+    at_h = dists[:, :, horizon_step - 1]
+    closest = np.argmin(at_h, axis=1)[:, None]
+    weight = np.take_along_axis(weights, closest, axis=1)[:, 0]
+    return np.take_along_axis(at_h, closest, axis=1)[:, 0] + (1.0 - weight) ** 2
+
+
+def miss(dists: NDArray, horizon_step: int, threshold_m: float = MISS_THRESHOLD_M) -> NDArrayF64:
+    """(N,) 1.0 where the closest mode at step h is farther than ``threshold_m`` from the
+    truth, else 0.0 (Argoverse 2's miss; its mean is the miss rate MR).
+
+    Args:
+        dists: (N, K, T) distances, metres.
+        horizon_step: h, 1-based.
+        threshold_m: miss distance, metres; a distance equal to it is not a miss.
+    """
+    return (min_fde(dists, horizon_step) > threshold_m).astype(np.float64)
 
 
 def gaussian_log_density(errors: NDArray, covariances: NDArray) -> NDArrayF64:
@@ -405,13 +448,15 @@ _PER_INSTANCE = {
     "NLL": lambda blk, h: mixture_nll(
         blk.means[:, :, h - 1], blk.covariances[:, :, h - 1], blk.weights, blk.future[:, h - 1]
     ),
+    "brier-minFDE": lambda blk, h: brier_min_fde(blk.dists, blk.weights, h),
+    "MR": lambda blk, h: miss(blk.dists, h),
 }
 
 
 def metric_names(forecast: Forecast) -> tuple[str, ...]:
     """The metrics that apply to ``forecast``, in :data:`METRICS` order: RMS, ADE and FDE for
-    a unimodal forecast (K = 1, no covariances); otherwise predRMS, minADE, minFDE, expRMS,
-    and NLL when it has covariances."""
+    a unimodal forecast (K = 1, no covariances); otherwise predRMS, predADE, predFDE,
+    minADE, minFDE, expRMS, NLL when it has covariances, brier-minFDE and MR."""
     if forecast.is_unimodal:
         return UNIMODAL_METRICS
     if forecast.covariances is None:
@@ -481,7 +526,8 @@ def summarize(
         horizon_steps: 1-based future steps, each in 1..T.
 
     Returns:
-        metric -> horizon step -> value (metres, or nats for NLL), see :data:`METRICS`.
+        metric -> horizon step -> value (metres; nats for NLL; a fraction for MR), see
+        :data:`METRICS`.
     """
     values = per_instance(forecast, future, horizon_steps)
     return {

@@ -75,13 +75,15 @@ CASES = [
     pytest.param(
         offset_modes(WALK, [(0, 0), (3, 4)], [0.25, 0.75]), WALK, (4,),
         {"predRMS": {4: 5.0}, "predADE": {4: 5.0}, "predFDE": {4: 5.0}, "minADE": {4: 0.0},
-         "minFDE": {4: 0.0}, "expRMS": {4: math.sqrt(0.75 * 25)}},
+         "minFDE": {4: 0.0}, "expRMS": {4: math.sqrt(0.75 * 25)},
+         "brier-minFDE": {4: 0.75**2}, "MR": {4: 0.0}},
         id="two-modes-known-weights",
     ),
     pytest.param(
         offset_modes(WALK, [(3, 4), (0, 0)], [0.5, 0.5]), WALK, (4,),
         {"predRMS": {4: 5.0}, "predADE": {4: 5.0}, "predFDE": {4: 5.0}, "minADE": {4: 0.0},
-         "minFDE": {4: 0.0}, "expRMS": {4: math.sqrt(0.5 * 25)}},
+         "minFDE": {4: 0.0}, "expRMS": {4: math.sqrt(0.5 * 25)},
+         "brier-minFDE": {4: 0.25}, "MR": {4: 0.0}},
         id="two-modes-tie-takes-first",
     ),
     pytest.param(
@@ -89,13 +91,16 @@ CASES = [
         # the most probable mode (mode 0, first on the tie) is 0, 0, 4, 4 m off
         {"predRMS": {2: 0.0, 4: 4.0}, "predADE": {2: 0.0, 4: 2.0}, "predFDE": {2: 0.0, 4: 4.0},
          "minADE": {2: 0.0, 4: 1.0}, "minFDE": {2: 0.0, 4: 1.0},
-         "expRMS": {2: math.sqrt(0.5), 4: math.sqrt(0.5 * 16 + 0.5 * 1)}},
+         "expRMS": {2: math.sqrt(0.5), 4: math.sqrt(0.5 * 16 + 0.5 * 1)},
+         # the closest mode is mode 0 at step 2 and mode 1 at step 4
+         "brier-minFDE": {2: 0.25, 4: 1.25}, "MR": {2: 0.0, 4: 0.0}},
         id="min-retaken-at-each-horizon",
     ),
     pytest.param(
         offset_modes(POINT, [(0.0, 0.0)], [1.0], iso_cov(1, [1.0])), POINT, (1,),
         {"predRMS": {1: 0.0}, "predADE": {1: 0.0}, "predFDE": {1: 0.0}, "minADE": {1: 0.0},
-         "minFDE": {1: 0.0}, "expRMS": {1: 0.0}, "NLL": {1: LOG_2PI}},
+         "minFDE": {1: 0.0}, "expRMS": {1: 0.0}, "NLL": {1: LOG_2PI},
+         "brier-minFDE": {1: 0.0}, "MR": {1: 0.0}},
         id="nll-standard-gaussian-at-mean",
     ),
     pytest.param(
@@ -103,7 +108,8 @@ CASES = [
         # e = (1, -1): e^T [[2, 1], [1, 2]]^-1 e = 6 / 3 = 2, det = 3
         {"predRMS": {1: SQ2}, "predADE": {1: SQ2}, "predFDE": {1: SQ2}, "minADE": {1: SQ2},
          "minFDE": {1: SQ2}, "expRMS": {1: SQ2},
-         "NLL": {1: LOG_2PI + 0.5 * math.log(3.0) + 1.0}},
+         "NLL": {1: LOG_2PI + 0.5 * math.log(3.0) + 1.0},
+         "brier-minFDE": {1: SQ2}, "MR": {1: 0.0}},
         id="nll-correlated-gaussian",
     ),
     pytest.param(
@@ -112,7 +118,8 @@ CASES = [
         # 0.3 e^-1/2 / (2 pi) + 0.7 e^-1/2 / (8 pi) = e^-1/2 (0.3 + 0.175) / (2 pi)
         {"predRMS": {1: 2.0}, "predADE": {1: 2.0}, "predFDE": {1: 2.0}, "minADE": {1: 1.0},
          "minFDE": {1: 1.0},
-         "expRMS": {1: math.sqrt(0.3 + 0.7 * 4)}, "NLL": {1: LOG_2PI + 0.5 - math.log(0.475)}},
+         "expRMS": {1: math.sqrt(0.3 + 0.7 * 4)}, "NLL": {1: LOG_2PI + 0.5 - math.log(0.475)},
+         "brier-minFDE": {1: 1.0 + 0.7**2}, "MR": {1: 0.0}},
         id="nll-two-component-mixture",
     ),
     pytest.param(
@@ -120,8 +127,33 @@ CASES = [
         POINT, (1,),
         {"predRMS": {1: 1.0}, "predADE": {1: 1.0}, "predFDE": {1: 1.0}, "minADE": {1: 1.0},
          "minFDE": {1: 1.0}, "expRMS": {1: 1.0},
-         "NLL": {1: LOG_2PI + 0.5}},
+         "NLL": {1: LOG_2PI + 0.5}, "brier-minFDE": {1: 1.0}, "MR": {1: 0.0}},
         id="nll-zero-weight-mode-ignored",
+    ),
+    pytest.param(
+        offset_modes(ORIGIN, [(0, 0), (3, 0)], [0.8, 0.2]), ORIGIN, (4,),
+        {"predRMS": {4: 0.0}, "predADE": {4: 0.0}, "predFDE": {4: 0.0}, "minADE": {4: 0.0},
+         "minFDE": {4: 0.0}, "expRMS": {4: math.sqrt(0.2 * 9)},
+         "brier-minFDE": {4: 0.2**2}, "MR": {4: 0.0}},
+        id="brier-stationary",
+    ),
+    pytest.param(
+        # both modes end 3 m off: the closest is the first (weight 0.2), and 3 m is a miss
+        offset_modes(WALK, [(0, 3), (3, 0)], [0.2, 0.8]), WALK, (4,),
+        {"predRMS": {4: 3.0}, "predADE": {4: 3.0}, "predFDE": {4: 3.0}, "minADE": {4: 3.0},
+         "minFDE": {4: 3.0}, "expRMS": {4: 3.0},
+         "brier-minFDE": {4: 3.0 + 0.8**2}, "MR": {4: 1.0}},
+        id="closest-mode-tie-takes-first",
+    ),
+    pytest.param(
+        # closest modes 2 m off (not a miss: the threshold is strict) and 2.5 m off (a miss)
+        Forecast(np.array([[[[2.0, 0.0]], [[0.0, 5.0]]], [[[2.5, 0.0]], [[0.0, 5.0]]]]),
+                 None, np.full((2, 2), 0.5)), still(2, steps=1), (1,),
+        {"predRMS": {1: math.sqrt((4 + 6.25) / 2)}, "predADE": {1: 2.25},
+         "predFDE": {1: 2.25}, "minADE": {1: 2.25}, "minFDE": {1: 2.25},
+         "expRMS": {1: math.sqrt((0.5 * 4 + 0.5 * 6.25 + 25) / 2)},
+         "brier-minFDE": {1: 2.25 + 0.25}, "MR": {1: 0.5}},
+        id="miss-threshold-strict",
     ),
     pytest.param(
         offset_modes(ORIGIN, [(0, 0), (1, 0)], [0.5, 0.5]), still(1, steps=3), (2,),
@@ -271,6 +303,20 @@ def test_primitives_agree_with_direct_formulas() -> None:
             metrics.pred_ade(dists, fc.weights, h), d[np.arange(25), best, :h].mean(1))
         np.testing.assert_allclose(
             metrics.pred_fde(dists, fc.weights, h), d[np.arange(25), best, h - 1])
+        near = d[:, :, h - 1].argmin(1)
+        np.testing.assert_allclose(
+            metrics.brier_min_fde(dists, fc.weights, h),
+            d[np.arange(25), near, h - 1] + (1 - fc.weights[np.arange(25), near]) ** 2)
+        np.testing.assert_array_equal(
+            metrics.miss(dists, h), d[np.arange(25), near, h - 1] > metrics.MISS_THRESHOLD_M)
+
+
+def test_brier_min_fde_of_one_mode_is_its_fde() -> None:
+    # the stand-in: with K = 1 the weight is 1, so the Brier term vanishes
+    dists = np.abs(np.random.default_rng(4).normal(size=(30, 1, 6)))
+    for h in (1, 6):
+        np.testing.assert_array_equal(
+            metrics.brier_min_fde(dists, np.ones((30, 1)), h), metrics.fde(dists, h))
 
 
 def test_unimodal_primitives_refuse_several_modes() -> None:
@@ -289,6 +335,8 @@ def test_metric_sets_follow_the_forecast_kind() -> None:
         "minADE",
         "minFDE",
         "expRMS",
+        "brier-minFDE",
+        "MR",
     )
     one = Forecast(multi.means[:, :1], None, np.ones((2, 1)))
     assert metrics.metric_names(one) == metrics.UNIMODAL_METRICS
@@ -306,6 +354,9 @@ def test_metadata_declared_once_in_table_order() -> None:
         "expRMS",
     }
     assert metrics.METRICS["NLL"].unit == "nats"
+    assert metrics.METRICS["MR"].unit == ""
+    # the new metrics come after the paper's, so the paper's order is unchanged
+    assert metrics.MULTIMODAL_METRICS[-2:] == ("brier-minFDE", "MR")
     for multi, uni in metrics.UNIMODAL_STAND_INS.items():
         assert metrics.METRICS[multi].aggregate == metrics.METRICS[uni].aggregate
 
@@ -315,7 +366,7 @@ def test_stand_ins_pair_a_metric_with_one_of_the_other_kind() -> None:
     assert {m: i.stand_in for m, i in metrics.METRICS.items()} == {
         "RMS": "predRMS", "ADE": "minADE", "FDE": "minFDE",
         "predRMS": "RMS", "predADE": "ADE", "predFDE": "FDE", "minADE": "ADE",
-        "minFDE": "FDE", "expRMS": "RMS", "NLL": None}
+        "minFDE": "FDE", "expRMS": "RMS", "NLL": None, "brier-minFDE": "FDE", "MR": None}
     for name, info in metrics.METRICS.items():
         if info.stand_in is not None:
             other = metrics.METRICS[info.stand_in]
