@@ -63,7 +63,6 @@ from __future__ import annotations
 
 import difflib
 import functools
-import math
 import operator
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -383,6 +382,53 @@ class Calibration:
     ece: float
 
 
+def calibration_bins(
+    weights: NDArray, closest: NDArray, bins: int = CALIBRATION_BINS
+) -> tuple[NDArray[np.int64], NDArrayF64]:
+    """The binning of :func:`mode_calibration`, for callers that sum the pairs themselves
+    (per pedestrian, in the bootstrap).
+
+    Args:
+        weights: (N, K) mode weights in [0, 1], each row summing to 1.
+        closest: (N,) index k°_i in 0..K-1 of the closest mode (see :func:`closest_mode`).
+        bins: number of equal-width bins; bin b holds b/B <= pi < (b+1)/B, the last one
+            also pi = 1.
+
+    Returns:
+        (N, K) int64 bin of every (instance, mode) pair, and (N, K) float64 1.0 where mode
+        k is the instance's closest one, else 0.0.
+    """
+    weights = np.asarray(weights, dtype=np.float64)
+    closest = np.asarray(closest)
+    if weights.ndim != 2 or np.shape(closest) != weights.shape[:1]:
+        raise MetricInputError(
+            f"calibration needs (N, K) weights and (N,) closest-mode indices, got shapes "
+            f"{weights.shape} and {np.shape(closest)}"
+        )
+    if closest.size and (closest.min() < 0 or closest.max() >= weights.shape[1]):
+        raise MetricInputError(
+            f"closest-mode indices must lie in 0..{weights.shape[1] - 1}, got "
+            f"{closest.min()}..{closest.max()}"
+        )
+    index = np.clip(np.floor(weights * bins).astype(np.int64), 0, bins - 1)
+    hit = (np.arange(weights.shape[1]) == closest[:, None]).astype(np.float64)
+    return index, hit
+
+
+def binned_ece(count: NDArray, weight_sum: NDArray, hit_sum: NDArray) -> NDArrayF64:
+    """(...) ECE = sum_b |hit_sum_b - weight_sum_b| / sum_b count_b from per-bin sums, which
+    is sum_b (n_b / N) |acc_b - conf_b|; NaN where there are no pairs.
+
+    Args:
+        count, weight_sum, hit_sum: (..., B) pairs, summed weights and summed hits per bin
+            (any leading shape, e.g. one row per resample).
+    """
+    total = np.sum(count, axis=-1, dtype=np.float64)
+    gap = np.abs(np.subtract(hit_sum, weight_sum, dtype=np.float64)).sum(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(total > 0, gap / np.where(total > 0, total, 1.0), np.nan)
+
+
 def mode_calibration(
     weights: NDArray, closest: NDArray, bins: int = CALIBRATION_BINS
 ) -> Calibration:
@@ -397,28 +443,15 @@ def mode_calibration(
         bins: number of equal-width bins; bin b holds b/B <= pi < (b+1)/B, the last one
             also pi = 1.
     """
-    weights = np.asarray(weights, dtype=np.float64)
-    closest = np.asarray(closest)
-    if weights.ndim != 2 or np.shape(closest) != weights.shape[:1]:
-        raise MetricInputError(
-            f"calibration needs (N, K) weights and (N,) closest-mode indices, got shapes "
-            f"{weights.shape} and {np.shape(closest)}"
-        )
-    if closest.size and (closest.min() < 0 or closest.max() >= weights.shape[1]):
-        raise MetricInputError(
-            f"closest-mode indices must lie in 0..{weights.shape[1] - 1}, got "
-            f"{closest.min()}..{closest.max()}"
-        )
-    flat = weights.ravel()
-    hit = (np.arange(weights.shape[1]) == closest[:, None]).ravel()
-    index = np.clip(np.floor(flat * bins).astype(np.int64), 0, bins - 1)
+    index, hit = calibration_bins(weights, closest, bins)
+    index = index.ravel()
     count = np.bincount(index, minlength=bins)
-    weight_sum = np.bincount(index, weights=flat, minlength=bins)
-    hit_sum = np.bincount(index, weights=hit.astype(np.float64), minlength=bins)
+    weight_sum = np.bincount(
+        index, weights=np.asarray(weights, dtype=np.float64).ravel(), minlength=bins)
+    hit_sum = np.bincount(index, weights=hit.ravel(), minlength=bins)
     with np.errstate(invalid="ignore", divide="ignore"):
         confidence, accuracy = weight_sum / count, hit_sum / count
-    ece = float(np.abs(hit_sum - weight_sum).sum() / flat.size) if flat.size else math.nan
-    return Calibration(count, confidence, accuracy, ece)
+    return Calibration(count, confidence, accuracy, float(binned_ece(count, weight_sum, hit_sum)))
 
 
 # --- metrics of a forecast ---------------------------------------------------------------
@@ -625,7 +658,7 @@ def bootstrap_ci(
         (low, high) in the metric's unit.
     """
     stats = _resampled_stats(metric, [values], resamples, seed)
-    return _percentiles(stats[0], level)
+    return percentile_interval(stats[0], level)
 
 
 def paired_bootstrap(
@@ -656,7 +689,7 @@ def paired_bootstrap(
             f"{np.shape(values_a)} and {np.shape(values_b)}"
         )
     stats_a, stats_b = _resampled_stats(metric, [values_a, values_b], resamples, seed)
-    low, high = _percentiles(stats_a - stats_b, level)
+    low, high = percentile_interval(stats_a - stats_b, level)
     return aggregate(metric, values_a) - aggregate(metric, values_b), low, high
 
 
@@ -726,7 +759,9 @@ def _drawn_blocks(count: int, resamples: int, seed: int) -> Iterator[NDArray[np.
         yield np.bincount(picks.ravel(), minlength=r * count).reshape(r, count)
 
 
-def _percentiles(stats: NDArray, level: float) -> tuple[float, float]:
+def percentile_interval(stats: NDArray, level: float) -> tuple[float, float]:
+    """(low, high): the (1 - level)/2 and (1 + level)/2 quantiles of (R,) resampled
+    statistics, the percentile interval every bootstrap here reports."""
     if not 0.0 < level < 1.0:
         raise MetricInputError(f"confidence level must be in (0, 1), got {level}")
     tail = (1.0 - level) / 2.0

@@ -62,7 +62,7 @@ def track_bootstrap(metric: str, a: np.ndarray, b: np.ndarray, tracks: np.ndarra
         if rms:
             mean_a, mean_b = np.sqrt(mean_a), np.sqrt(mean_b)
         stats[start:start + size] = mean_a - mean_b
-    return metrics._percentiles(stats, level)  # compare's own percentile rule
+    return metrics.percentile_interval(stats, level)  # compare's own percentile rule
 
 
 def rows(results: Path, dataset_dir: Path, a_name: str, b_name: str, sets: list[str] | None,
