@@ -3,7 +3,8 @@
 Notation: instance i, mode k, future step t, horizon step h (1-based: h = 10 is the 10th
 future step, array index 9); mu_ikt the predicted mean, y_it the true position,
 Sigma_ikh the predicted 2x2 covariance, pi_ik the mode weights,
-d_ikt = ||mu_ikt - y_it||_2 and k*_i = argmax_k pi_ik (the first index on ties).
+d_ikt = ||mu_ikt - y_it||_2, k*_i = argmax_k pi_ik and k°_i = argmin_k d_ikh (the first
+index on ties for both).
 
 Per instance i at horizon h, each metric contributes
 
@@ -14,6 +15,8 @@ Per instance i at horizon h, each metric contributes
     predFDE  d_{i k*_i h}                          (the most probable mode's FDE)
     expRMS   sum_k pi_ik d_ikh^2                  (a squared distance)
     NLL      -log sum_k pi_ik N(y_ih; mu_ikh, Sigma_ikh)
+    brier-minFDE  d_{i k°_i h} + (1 - pi_{i k°_i})^2   (Argoverse 2's brier-minFDE)
+    MR       [d_{i k°_i h} > 2 m]                 (a miss of the closest mode, 0 or 1)
     RMS      d_i1h^2                              (unimodal, K = 1; a squared distance)
     ADE      (1/h) sum_{t<=h} d_i1t               (unimodal)
     FDE      d_i1h                                (unimodal)
@@ -31,8 +34,13 @@ a sum of squares that stays non-negative and finite for near-singular covariance
 far-tail errors. The mixture is combined with logsumexp over modes, so a zero weight
 (log 0 = -inf) drops its mode without producing NaN.
 
+brier-minFDE and MR follow Argoverse 2's motion-forecasting definitions: the closest mode
+k°_i is the one with the smallest final (step h) error, and MR counts a miss when that
+error exceeds :data:`MISS_THRESHOLD_M` (nuScenes prediction instead calls a miss the
+largest pointwise error over the horizon exceeding 2 m).
+
 Mode-weight calibration (multimodal forecasts, K > 1, at one horizon step h, in practice the
-last horizon): k°_i = argmin_k d_ikh is the closest mode (the first index on ties). Every
+last horizon), with k°_i the closest mode at h as above. Every
 (instance, mode) pair is one prediction "mode k is the closest one" made with confidence
 pi_ik; the N = (instances) x K pairs are put in B equal-width bins over [0, 1] (bin b holds
 b/B <= pi < (b+1)/B, the last one also pi = 1), and per bin b with n_b pairs
@@ -55,7 +63,6 @@ from __future__ import annotations
 
 import difflib
 import functools
-import math
 import operator
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -67,6 +74,8 @@ from benchmark.errors import PedbenchError
 from benchmark.protocol import Forecast, NDArrayF64
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
+#: A forecast misses (MR) when its closest mode ends farther than this from the truth, metres.
+MISS_THRESHOLD_M = 2.0
 #: Instances handled together by `per_instance`: big enough for numpy to run at full speed,
 #: small enough that the (n, K, T, 2) working arrays stay in cache and are reused.
 _CHUNK_VALUES = 300_000
@@ -95,7 +104,8 @@ class MetricInfo:
         stand_in: the metric of the other kind that a comparison puts beside this one, as
             the paper's table does: for a multimodal metric, the unimodal one it equals when
             K = 1 (RMS for predRMS); for a unimodal metric, the multimodal one it is compared
-            with (predRMS for RMS). None: nothing stands in (NLL).
+            with (predRMS for RMS). None: nothing stands in (NLL; MR, whose unimodal
+            counterpart, the miss of the one mode, is not a unimodal metric here).
         table: a row block of the leaderboard (the paper's Table I).
     """
 
@@ -124,6 +134,10 @@ METRICS: dict[str, MetricInfo] = {
         MetricInfo("minFDE", "m", True, 2, "mean", True, stand_in="FDE", table=True),
         MetricInfo("expRMS", "m", True, 2, "rms", True, stand_in="RMS", table=True),
         MetricInfo("NLL", "nats", True, 2, "mean", True, table=True),
+        # with one mode pi = 1, so brier-minFDE is FDE
+        MetricInfo("brier-minFDE", "m", True, 2, "mean", True, stand_in="FDE"),
+        # a unimodal miss rate is no metric of unimodal records, so MR has no stand-in
+        MetricInfo("MR", "", True, 3, "mean", True),
     )
 }  # fmt: skip
 #: Expected calibration error of the mode weights (:func:`mode_calibration`): not a mean of
@@ -230,6 +244,34 @@ def exp_rms_sq(dists: NDArray, weights: NDArray, horizon_step: int) -> NDArrayF6
     """
     at_h = dists[:, :, horizon_step - 1]
     return np.einsum("nk,nk,nk->n", weights, at_h, at_h)
+
+
+def brier_min_fde(dists: NDArray, weights: NDArray, horizon_step: int) -> NDArrayF64:
+    """(N,) distance at step h of the closest mode k°_i plus (1 - pi_{i k°_i})², the
+    brier-minFDE of Argoverse 2: a closest mode given a low weight costs up to 1 (unitless,
+    added to metres as Argoverse 2 does).
+
+    Args:
+        dists: (N, K, T) distances, metres.
+        weights: (N, K) mode weights.
+        horizon_step: h, 1-based.
+    """
+    at_h = dists[:, :, horizon_step - 1]
+    closest = np.argmin(at_h, axis=1)[:, None]
+    weight = np.take_along_axis(weights, closest, axis=1)[:, 0]
+    return np.take_along_axis(at_h, closest, axis=1)[:, 0] + (1.0 - weight) ** 2
+
+
+def miss(dists: NDArray, horizon_step: int, threshold_m: float = MISS_THRESHOLD_M) -> NDArrayF64:
+    """(N,) 1.0 where the closest mode at step h is farther than ``threshold_m`` from the
+    truth, else 0.0 (Argoverse 2's miss; its mean is the miss rate MR).
+
+    Args:
+        dists: (N, K, T) distances, metres.
+        horizon_step: h, 1-based.
+        threshold_m: miss distance, metres; a distance equal to it is not a miss.
+    """
+    return (min_fde(dists, horizon_step) > threshold_m).astype(np.float64)
 
 
 def gaussian_log_density(errors: NDArray, covariances: NDArray) -> NDArrayF64:
@@ -340,6 +382,53 @@ class Calibration:
     ece: float
 
 
+def calibration_bins(
+    weights: NDArray, closest: NDArray, bins: int = CALIBRATION_BINS
+) -> tuple[NDArray[np.int64], NDArrayF64]:
+    """The binning of :func:`mode_calibration`, for callers that sum the pairs themselves
+    (per pedestrian, in the bootstrap).
+
+    Args:
+        weights: (N, K) mode weights in [0, 1], each row summing to 1.
+        closest: (N,) index k°_i in 0..K-1 of the closest mode (see :func:`closest_mode`).
+        bins: number of equal-width bins; bin b holds b/B <= pi < (b+1)/B, the last one
+            also pi = 1.
+
+    Returns:
+        (N, K) int64 bin of every (instance, mode) pair, and (N, K) float64 1.0 where mode
+        k is the instance's closest one, else 0.0.
+    """
+    weights = np.asarray(weights, dtype=np.float64)
+    closest = np.asarray(closest)
+    if weights.ndim != 2 or np.shape(closest) != weights.shape[:1]:
+        raise MetricInputError(
+            f"calibration needs (N, K) weights and (N,) closest-mode indices, got shapes "
+            f"{weights.shape} and {np.shape(closest)}"
+        )
+    if closest.size and (closest.min() < 0 or closest.max() >= weights.shape[1]):
+        raise MetricInputError(
+            f"closest-mode indices must lie in 0..{weights.shape[1] - 1}, got "
+            f"{closest.min()}..{closest.max()}"
+        )
+    index = np.clip(np.floor(weights * bins).astype(np.int64), 0, bins - 1)
+    hit = (np.arange(weights.shape[1]) == closest[:, None]).astype(np.float64)
+    return index, hit
+
+
+def binned_ece(count: NDArray, weight_sum: NDArray, hit_sum: NDArray) -> NDArrayF64:
+    """(...) ECE = sum_b |hit_sum_b - weight_sum_b| / sum_b count_b from per-bin sums, which
+    is sum_b (n_b / N) |acc_b - conf_b|; NaN where there are no pairs.
+
+    Args:
+        count, weight_sum, hit_sum: (..., B) pairs, summed weights and summed hits per bin
+            (any leading shape, e.g. one row per resample).
+    """
+    total = np.sum(count, axis=-1, dtype=np.float64)
+    gap = np.abs(np.subtract(hit_sum, weight_sum, dtype=np.float64)).sum(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(total > 0, gap / np.where(total > 0, total, 1.0), np.nan)
+
+
 def mode_calibration(
     weights: NDArray, closest: NDArray, bins: int = CALIBRATION_BINS
 ) -> Calibration:
@@ -354,28 +443,15 @@ def mode_calibration(
         bins: number of equal-width bins; bin b holds b/B <= pi < (b+1)/B, the last one
             also pi = 1.
     """
-    weights = np.asarray(weights, dtype=np.float64)
-    closest = np.asarray(closest)
-    if weights.ndim != 2 or np.shape(closest) != weights.shape[:1]:
-        raise MetricInputError(
-            f"calibration needs (N, K) weights and (N,) closest-mode indices, got shapes "
-            f"{weights.shape} and {np.shape(closest)}"
-        )
-    if closest.size and (closest.min() < 0 or closest.max() >= weights.shape[1]):
-        raise MetricInputError(
-            f"closest-mode indices must lie in 0..{weights.shape[1] - 1}, got "
-            f"{closest.min()}..{closest.max()}"
-        )
-    flat = weights.ravel()
-    hit = (np.arange(weights.shape[1]) == closest[:, None]).ravel()
-    index = np.clip(np.floor(flat * bins).astype(np.int64), 0, bins - 1)
+    index, hit = calibration_bins(weights, closest, bins)
+    index = index.ravel()
     count = np.bincount(index, minlength=bins)
-    weight_sum = np.bincount(index, weights=flat, minlength=bins)
-    hit_sum = np.bincount(index, weights=hit.astype(np.float64), minlength=bins)
+    weight_sum = np.bincount(
+        index, weights=np.asarray(weights, dtype=np.float64).ravel(), minlength=bins)
+    hit_sum = np.bincount(index, weights=hit.ravel(), minlength=bins)
     with np.errstate(invalid="ignore", divide="ignore"):
         confidence, accuracy = weight_sum / count, hit_sum / count
-    ece = float(np.abs(hit_sum - weight_sum).sum() / flat.size) if flat.size else math.nan
-    return Calibration(count, confidence, accuracy, ece)
+    return Calibration(count, confidence, accuracy, float(binned_ece(count, weight_sum, hit_sum)))
 
 
 # --- metrics of a forecast ---------------------------------------------------------------
@@ -405,13 +481,15 @@ _PER_INSTANCE = {
     "NLL": lambda blk, h: mixture_nll(
         blk.means[:, :, h - 1], blk.covariances[:, :, h - 1], blk.weights, blk.future[:, h - 1]
     ),
+    "brier-minFDE": lambda blk, h: brier_min_fde(blk.dists, blk.weights, h),
+    "MR": lambda blk, h: miss(blk.dists, h),
 }
 
 
 def metric_names(forecast: Forecast) -> tuple[str, ...]:
     """The metrics that apply to ``forecast``, in :data:`METRICS` order: RMS, ADE and FDE for
-    a unimodal forecast (K = 1, no covariances); otherwise predRMS, minADE, minFDE, expRMS,
-    and NLL when it has covariances."""
+    a unimodal forecast (K = 1, no covariances); otherwise predRMS, predADE, predFDE,
+    minADE, minFDE, expRMS, NLL when it has covariances, brier-minFDE and MR."""
     if forecast.is_unimodal:
         return UNIMODAL_METRICS
     if forecast.covariances is None:
@@ -481,7 +559,8 @@ def summarize(
         horizon_steps: 1-based future steps, each in 1..T.
 
     Returns:
-        metric -> horizon step -> value (metres, or nats for NLL), see :data:`METRICS`.
+        metric -> horizon step -> value (metres; nats for NLL; a fraction for MR), see
+        :data:`METRICS`.
     """
     values = per_instance(forecast, future, horizon_steps)
     return {
@@ -579,7 +658,7 @@ def bootstrap_ci(
         (low, high) in the metric's unit.
     """
     stats = _resampled_stats(metric, [values], resamples, seed)
-    return _percentiles(stats[0], level)
+    return percentile_interval(stats[0], level)
 
 
 def paired_bootstrap(
@@ -610,7 +689,7 @@ def paired_bootstrap(
             f"{np.shape(values_a)} and {np.shape(values_b)}"
         )
     stats_a, stats_b = _resampled_stats(metric, [values_a, values_b], resamples, seed)
-    low, high = _percentiles(stats_a - stats_b, level)
+    low, high = percentile_interval(stats_a - stats_b, level)
     return aggregate(metric, values_a) - aggregate(metric, values_b), low, high
 
 
@@ -680,7 +759,9 @@ def _drawn_blocks(count: int, resamples: int, seed: int) -> Iterator[NDArray[np.
         yield np.bincount(picks.ravel(), minlength=r * count).reshape(r, count)
 
 
-def _percentiles(stats: NDArray, level: float) -> tuple[float, float]:
+def percentile_interval(stats: NDArray, level: float) -> tuple[float, float]:
+    """(low, high): the (1 - level)/2 and (1 + level)/2 quantiles of (R,) resampled
+    statistics, the percentile interval every bootstrap here reports."""
     if not 0.0 < level < 1.0:
         raise MetricInputError(f"confidence level must be in (0, 1), got {level}")
     tail = (1.0 - level) / 2.0
