@@ -74,7 +74,7 @@ HISTORY_STEPS = 10
 FUTURE_STEPS = 30
 HORIZONS_S = (1.0, 2.0, 3.0)
 #: Bumped whenever a scene's output changes meaning, so old work folders are not reused.
-SCENE_OUTPUT_VERSION = 5
+SCENE_OUTPUT_VERSION = 6
 #: Bounds of the crop side S, pixels: below 8 nothing is visible; above 512 a crop costs
 #: 0.8 MB, more than the camera image's pedestrian ever fills.
 CROP_SIZE_RANGE = (8, 512)
@@ -105,7 +105,11 @@ def build(
         dataroot: nuScenes root folder (tables under ``<version>/``, images as in the tables).
         version: table folder name, e.g. ``v1.0-trainval``.
         out: the dataset folder to write (replaced atomically when complete).
-        anchor: ``"all"`` (t0 at every 10 Hz step) or ``"keyframe"`` (the causal variant).
+        anchor: ``"all"`` (t0 at every 10 Hz step; each crop from the camera image nearest
+            its grid time, which may be up to half a camera period later) or ``"keyframe"``
+            (the causal variant: t0 only at keyframes, and each crop from the latest image
+            taken at or before its grid time, so no input shows a moment after t0; see
+            :mod:`benchmark.data.nuscenes.views`).
         stride: grid steps (``all``) or usable keyframes (``keyframe``) between instances.
         crop_size: S, the side of the stored crops, pixels.
         workers: processes that cut scenes (1: this process does); at most the cores and the

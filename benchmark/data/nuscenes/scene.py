@@ -116,7 +116,8 @@ def _candidates(scene: SceneInput, windows: list[_Window], s: SceneSettings) -> 
     owner = np.array([w.pedestrian for w in windows])[window]
     blocks = []
     for c, stream in enumerate(scene.cameras):
-        v = camera_views(scene.pedestrians.keys, owner, stream, query, limit, s.thresholds)
+        v = camera_views(scene.pedestrians.keys, owner, stream, query, limit, s.thresholds,
+                         causal=s.anchor == "keyframe")
         blocks.append((window, np.full(len(step), c), step, v.image, v.kept, v.box,
                        v.visible_box))
     columns = [np.concatenate(parts) for parts in zip(*blocks, strict=True)]

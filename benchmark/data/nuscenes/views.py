@@ -1,16 +1,21 @@
 """Camera views of an instance: the image for each grid time, the projected box, and whether
 the view is kept (DESIGN §5.2 steps 2-3).
 
-Image choice: for a grid time and a camera, the image whose timestamp is closest (the
-earlier one on a tie), if it lies within ``max_offset`` camera periods (default one half);
-the camera period is the median spacing of that camera's images in the scene, so dropped or
-jittered frames do not shift it.
+Image choice, for a grid time and a camera (the camera period is the median spacing of that
+camera's images in the scene, so dropped or jittered frames do not shift it):
+
+* default (``anchor="all"``): the image whose timestamp is closest (the earlier one on a
+  tie), if it lies within ``max_offset`` camera periods (default one half), so it may be up
+  to half a period later than the grid time;
+* causal (``anchor="keyframe"``): the latest image taken at or before the grid time, if it
+  lies within ``2 * max_offset`` periods before it (default one period): the window is as
+  wide as the default's but ends at the grid time, so no crop shows a moment after its
+  step, and none after t0.
 
 Box: the instance's box interpolated at the chosen image's own timestamp, clamped to the
 annotated span (as the devkit does, so nothing is extrapolated) and, in the causal
-variant, to t0; projected with that image's ego pose and calibration. (The image for t0
-itself may be up to half a camera period later than t0, as for any step; in the causal
-variant its box is then held at t0's annotation, so no input uses a later annotation.)
+variant, to t0; projected with that image's ego pose and calibration. (In the causal
+variant every image is at or before t0, a keyframe, so no box uses a later annotation.)
 
 Kept view (:class:`ViewThresholds`, defaults chosen for nuScenes' 1600 x 900 cameras):
 
@@ -129,6 +134,24 @@ def nearest_images(image_times_us: NDArrayI64, query_us: NDArrayI64,
     return np.where(offset <= max_offset_us, best, -1).astype(np.int64)
 
 
+def latest_images(image_times_us: NDArrayI64, query_us: NDArrayI64,
+                  max_age_us: float) -> NDArrayI64:
+    """(Q,) index of the latest image taken at or before each query time, -1 when none is
+    within ``max_age_us`` before it; of images with one timestamp, the last in chain order.
+
+    Args:
+        image_times_us: (n,) non-decreasing image timestamps, microseconds.
+        query_us: (Q,) query times, microseconds.
+        max_age_us: the largest accepted query time - image time.
+    """
+    n = len(image_times_us)
+    if n == 0:
+        return np.full(len(query_us), -1, dtype=np.int64)
+    at_or_before = np.searchsorted(image_times_us, query_us, side="right") - 1
+    age = query_us - image_times_us[np.clip(at_or_before, 0, n - 1)]
+    return np.where((at_or_before >= 0) & (age <= max_age_us), at_or_before, -1).astype(np.int64)
+
+
 @dataclass(frozen=True)
 class Views:
     """Candidate views in one camera, one per query.
@@ -154,6 +177,8 @@ def camera_views(
     query_us: NDArrayI64,
     limit_us: NDArrayI64,
     thresholds: ViewThresholds,
+    *,
+    causal: bool = False,
 ) -> Views:
     """The views in one camera of (Q,) instances at (Q,) grid times.
 
@@ -165,9 +190,16 @@ def camera_views(
         limit_us: (Q,) latest annotation time the box of each view may use (t0 in the causal
             variant, the last annotation otherwise), microseconds.
         thresholds: the view criteria.
+        causal: take the latest image at or before each grid time, not the nearest (see the
+            module docstring).
     """
     q = len(query_us)
-    image = nearest_images(stream.timestamps_us, query_us, thresholds.max_offset * stream.period_us)
+    if causal:
+        image = latest_images(stream.timestamps_us, query_us,
+                              2 * thresholds.max_offset * stream.period_us)
+    else:
+        image = nearest_images(stream.timestamps_us, query_us,
+                               thresholds.max_offset * stream.period_us)
     box = np.full((q, 4), np.nan)
     kept = np.zeros(q, dtype=bool)
     visible = np.full((q, 4), np.nan)

@@ -247,6 +247,55 @@ def test_causal_t0_is_always_a_keyframe(causal, dataroot: Path) -> None:
     assert causal.manifest["counts"]["test"] > 0
 
 
+def camera_images(dataroot: Path) -> dict[str, dict]:
+    """sample_data token -> record, of the camera images (not the lidar sweeps)."""
+    records = json.loads((dataroot / VERSION / "sample_data.json").read_text())
+    return {r["token"]: r for r in records if r["filename"].endswith(".jpg")}
+
+
+def history_frames(dataset) -> pd.DataFrame:
+    """The frame of every history crop of every instance, all splits."""
+    frames = dataset.table("frames").set_index("crop_index")
+    rows = np.concatenate([dataset.split(s).crop_index.ravel() for s in ("train", "val", "test")])
+    return frames.loc[rows]
+
+
+def neighbour_times(images: dict[str, dict], tokens, side: str) -> np.ndarray:
+    """Timestamp of the image before (``side="prev"``) or after (``"next"``) each image in
+    its camera's chain; -inf or +inf at the chain's ends."""
+    end = -np.inf if side == "prev" else np.inf
+    return np.array([images[images[t][side]]["timestamp"] if images[t][side] else end
+                     for t in tokens])
+
+
+def test_causal_crops_come_from_the_latest_image_at_or_before_their_grid_time(
+    causal, dataroot: Path
+) -> None:
+    """DESIGN §5.2 step 6: in the causal variant no history crop shows a moment after its
+    grid time (so none after t0): its image is at or before the grid time and the camera's
+    next image is after it, within one camera period (12 Hz here)."""
+    images = camera_images(dataroot)
+    rows = history_frames(causal)
+    grid, image = rows["grid_timestamp_us"].to_numpy(), rows["image_timestamp_us"].to_numpy()
+    assert len(rows) > 0
+    assert np.all(image <= grid)
+    assert np.all(neighbour_times(images, rows["sample_data_token"], "next") > grid)
+    assert np.all(grid - image <= 1e6 / 12 * 1.2)
+
+
+def test_default_crops_come_from_the_nearest_image(built, dataroot: Path) -> None:
+    """The default anchor keeps DESIGN §5.2 step 2's nearest image (the earlier on a tie),
+    which is often the later one: exactly what the causal variant must not take."""
+    images = camera_images(dataroot)
+    rows = history_frames(built)
+    grid, image = rows["grid_timestamp_us"].to_numpy(), rows["image_timestamp_us"].to_numpy()
+    tokens = rows["sample_data_token"]
+    offset = np.abs(image - grid)
+    assert np.all(np.abs(neighbour_times(images, tokens, "prev") - grid) > offset)
+    assert np.all(np.abs(neighbour_times(images, tokens, "next") - grid) >= offset)
+    assert np.mean(image > grid) > 0.2
+
+
 def move_annotations_after(root: Path, cut_us: int, shift_m: float) -> None:
     tables = root / VERSION
     sample_t = {s["token"]: s["timestamp"] for s in json.loads((tables / "sample.json")

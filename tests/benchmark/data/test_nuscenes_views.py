@@ -1,4 +1,5 @@
-"""Nearest-image choice and the kept-view thresholds."""
+"""Image choice (nearest, and latest at or before for the causal variant) and the
+kept-view thresholds."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from benchmark.data.nuscenes.views import (
     CameraStream,
     ViewThresholds,
     camera_views,
+    latest_images,
     nearest_images,
 )
 from benchmark.errors import DatasetError
@@ -35,6 +37,30 @@ def test_nearest_image_with_irregular_timestamps(query: int, expected: int) -> N
     period = float(np.median(np.diff(IMAGE_US)))
     got = nearest_images(IMAGE_US, np.array([query]), 0.5 * period)
     assert got.tolist() == [expected]
+
+
+@pytest.mark.parametrize(("query", "expected"), [
+    pytest.param(0, 0, id="exact"),
+    pytest.param(120_000, 1, id="closer to the earlier"),
+    pytest.param(160_000, 1, id="closer to the later, which is after"),
+    pytest.param(166_000, 2, id="exact, later"),
+    pytest.param(400_000, 4, id="in the dropped frame's gap, within a period"),
+    pytest.param(499_000, -1, id="in the gap, more than a period after"),
+    pytest.param(-1, -1, id="before the first"),
+    pytest.param(750_000, 7, id="after the last, within a period"),
+    pytest.param(760_000, -1, id="after the last, too far"),
+])
+def test_latest_image_at_or_before(query: int, expected: int) -> None:
+    """The causal variant's choice: never an image after the query time, and none older
+    than one camera period (the same window width as the nearest rule's)."""
+    period = float(np.median(np.diff(IMAGE_US)))
+    got = latest_images(IMAGE_US, np.array([query]), period)
+    assert got.tolist() == [expected]
+
+
+def test_latest_image_of_equal_timestamps_is_the_last() -> None:
+    times = np.array([0, 83_000, 83_000, 166_000], dtype=np.int64)
+    assert latest_images(times, np.array([83_000, 100_000]), 83_000.0).tolist() == [2, 2]
 
 
 def stream(n: int = 8, width: int = 1600, height: int = 900) -> CameraStream:
@@ -102,6 +128,22 @@ def test_view_box_is_projected_at_the_image_timestamp() -> None:
     lateral = 2.0 * 0.085  # metres walked by the image time
     # The box centre in pixels sits left of the principal point by f * y / depth.
     assert centre_x == pytest.approx(816 - 1266 * lateral / 10.0, abs=1.0)
+
+
+def test_causal_view_is_the_image_before_and_projected_at_its_timestamp() -> None:
+    """At 160 ms the nearest image is the one at 166 ms; the causal choice is the one at
+    85 ms, and the box is the walker's position at 85 ms."""
+    times = np.array([0, 700_000], dtype=np.int64)
+    centres = np.array([[10.0, 0.0, 0.9], [10.0, 1.4, 0.9]])
+    keys = one(times, centres, np.tile([0.6, 0.6, 1.8], (2, 1)))
+    instance = np.zeros(1, dtype=np.int64)
+    kwargs = {"query_us": np.array([160_000]), "limit_us": keys.last_us(instance),
+              "thresholds": ViewThresholds()}
+    nearest = camera_views(keys, instance, stream(), **kwargs)
+    causal = camera_views(keys, instance, stream(), **kwargs, causal=True)
+    assert (nearest.image.tolist(), causal.image.tolist()) == ([2], [1])
+    reference = views_of(keys, stream(), query_us=85_000)
+    np.testing.assert_array_equal(causal.box, reference.box)
 
 
 def test_no_image_within_half_a_period_gives_no_view() -> None:
