@@ -309,18 +309,36 @@ def move_annotations_after(root: Path, cut_us: int, shift_m: float) -> None:
     path.write_text(json.dumps(anns))
 
 
+def invert_images_after(root: Path, cut_us: int) -> np.ndarray:
+    """Invert every camera image taken after ``cut_us``; their timestamps."""
+    changed = []
+    for record in camera_images(root).values():
+        if record["timestamp"] > cut_us:
+            path = root / record["filename"]
+            cv2.imwrite(str(path), 255 - cv2.imread(str(path)))
+            changed.append(record["timestamp"])
+    return np.array(changed)
+
+
 @pytest.mark.parametrize("anchor", ["keyframe", "all"])
-def test_later_annotations_never_reach_a_causal_history(anchor, dataroot: Path,
-                                                        tmp_path: Path) -> None:
+def test_later_annotations_and_images_never_reach_a_causal_history(anchor, dataroot: Path,
+                                                                   tmp_path: Path) -> None:
+    """Nothing in a causal History depends on a moment after t0: moving every annotation
+    after a cut and inverting every image after the keyframe before it changes no history
+    position and no crop of an instance with t0 at or before that keyframe. The default
+    anchor interpolates towards later annotations, so some of its histories do change."""
     before = build(dataroot, VERSION, tmp_path / "before", anchor=anchor, progress=False)
     root = copy_dataroot(dataroot, tmp_path / "root")
     samples = sorted(s["timestamp"] for s in json.loads((root / VERSION / "sample.json")
                                                          .read_text()))
-    # Between two keyframes of scene-0001: every t0 <= cut is before the moved annotations.
+    # Between two keyframes of scene-0001: every t0 <= cut is before the moved annotations,
+    # and a causal t0 <= cut is at or before samples[5], before every inverted image.
     cut = (samples[5] + samples[6]) // 2
     move_annotations_after(root, cut, shift_m=0.3)
+    inverted = invert_images_after(root, samples[5])
     after = build(root, VERSION, tmp_path / "after", anchor=anchor, progress=False)
     same = changed = 0
+    t0s = []
     for split in ("train", "val", "test"):
         a, b = instance_table(before, split), instance_table(after, split)
         merged = a.merge(b, on=["instance_token", "channel", "t0_us"], suffixes=("_a", "_b"))
@@ -330,12 +348,17 @@ def test_later_annotations_never_reach_a_causal_history(anchor, dataroot: Path,
         identical = np.all(ha == hb, axis=(1, 2))
         same += int(identical.sum())
         changed += int((~identical).sum())
+        t0s.append(merged["t0_us"].to_numpy())
         if anchor == "keyframe":
             ca = before.crops_for(before.split(split).crop_index[merged["row_a"].to_numpy()])
             cb = after.crops_for(after.split(split).crop_index[merged["row_b"].to_numpy()])
             assert np.array_equal(ca, cb)
     if anchor == "keyframe":
         assert changed == 0 and same > 0
+        # The check has teeth: the nearest image (within half a period, 42 ms at 12 Hz) of
+        # some kept t0 is an inverted one.
+        lead = inverted[None, :] - np.concatenate(t0s)[:, None]
+        assert np.any((lead > 0) & (lead <= 1e6 / 12 / 2))
     else:  # the default grid's t0 between keyframes interpolates towards the moved one
         assert changed > 0 and same > 0
 
