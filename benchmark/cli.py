@@ -190,63 +190,91 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from benchmark import compare, report
+    from benchmark import bootstrap, compare, report
 
     if len(args.predictor) != 2:
         raise PedbenchError("compare takes exactly two --predictor options (A and B)")
     name, fingerprint = _dataset_name(args.dataset)
-    a, b = (compare.load_side(_results_dir(args), name, p, args.subset) for p in args.predictor)
+    where_b = paths.folder_path(args.baseline, "--baseline") if args.baseline else \
+        _results_dir(args)
+    a = compare.load_group(_results_dir(args), name, args.predictor[0])
+    b = compare.load_group(where_b, name, args.predictor[1])
     if fingerprint is not None:
         from benchmark.results import check_dataset
 
         for side in (a, b):
             check_dataset(side.record, name, fingerprint, f"record of {side.name}")
+    if args.baseline and a.record.dataset.fingerprint != b.record.dataset.fingerprint:
+        raise PedbenchError(
+            f"your {a.name!r} was scored on a build of {name!r} with fingerprint "
+            f"{a.record.dataset.fingerprint[:12]}, the baseline's {b.name!r} on one with "
+            f"fingerprint {b.record.dataset.fingerprint[:12]}, so their instances are not the "
+            f"same; build the dataset with the pedbench that made {args.baseline}, or run "
+            f"{b.name!r} on yours")
     differences = compare.compare(
-        a, b, metric_names=[args.metric] if args.metric else None,
+        a, b, subsets=args.subset, metric_names=[args.metric] if args.metric else None,
         horizons=[args.horizon] if args.horizon is not None else None,
-    )
-    note = compare.stand_in_note(differences, a.name, b.name)
+        resample=args.resample)
+    notes = [n for n in (compare.stand_in_note(differences, a.name, b.name),
+                         compare.seed_note(a, b)) if n]
     if args.json:
-        payload: Any = (differences[0].as_json() if len(differences) == 1 else
-                        [{"metric": d.metric, "horizon": d.horizon, **d.as_json()}
-                         for d in differences])
-        print(json.dumps(payload))
-        if note:
+        print(json.dumps([d.as_json() for d in differences]))
+        for note in notes:
             print(f"pedbench: note: {note}", file=sys.stderr)
         return 0
-    print(f"{a.name} vs {b.name} on {name}, {args.subset}: paired bootstrap over "
-          f"{differences[0].n if differences else 0} common test instances")
+    sets = list(dict.fromkeys(d.subset for d in differences))
+    by = "seeds and pedestrians" if args.resample == "pedestrians" else "instances"
+    print(f"{a.name} ({len(a.seeds)} seed{'s' * (len(a.seeds) != 1)}) vs {b.name} "
+          f"({len(b.seeds)} seed{'s' * (len(b.seeds) != 1)}) on {name}: paired bootstrap over "
+          f"{by}, {bootstrap.RESAMPLES} resamples; verdicts Holm-adjusted over the "
+          f"{len(differences)} cells below ({', '.join(sets)})")
     print(report.compare_table(differences, a.name, b.name))
-    if note:
-        print(f"note: {note} (as in the paper's table)")
-    if differences and differences[0].n < compare.MIN_PAIRED_INSTANCES:
-        print(f"note: no verdict from {differences[0].n} paired instances; a verdict needs at "
-              f"least {compare.MIN_PAIRED_INSTANCES}")
+    for note in notes:
+        print(f"note: {note}")
     return 0
 
 
 def cmd_leaderboard(args: argparse.Namespace) -> int:
     from benchmark import leaderboard
+    from benchmark.compare import load_groups
     from benchmark.fileio import write_text_atomic
-    from benchmark.results import load_records
 
     out = paths.folder_path(args.out, "--out")
-    records = load_records(_results_dir(args))
-    md, tex, groups = leaderboard.render(records, datasets=args.dataset or None)
+    groups = load_groups(_results_dir(args))
+    md, tex = leaderboard.render(groups, datasets=args.dataset or None)
     write_text_atomic(out / "LEADERBOARD.md", md)
     write_text_atomic(out / "leaderboard.tex", tex)
     written = [out / "LEADERBOARD.md", out / "leaderboard.tex"]
     if not args.no_figures:
         from benchmark import figures
 
-        for name, members in sorted(groups.items()):
-            records = [r for _, r in sorted(members, key=lambda m: m[0])]
+        for name in sorted(args.dataset or groups):
+            records = [g.record for g in sorted(groups[name], key=lambda g: g.name)]
             written.append(figures.metrics_figure(records, out / f"metrics-{name}.png"))
             reliability = figures.reliability_figure(records, out / f"reliability-{name}.png")
             if reliability is not None:
                 written.append(reliability)
     for path in written:
         print(path)
+    return 0
+
+
+def cmd_upgrade_records(args: argparse.Namespace) -> int:
+    from benchmark.data.catalog import resolve_dataset
+    from benchmark.upgrade import old_schema, upgrade_record
+
+    root = _results_dir(args)
+    old = [p for p in sorted(root.glob("*/*.json")) if old_schema(p)]
+    if not old:
+        print(f"{root}: no record of an older schema")
+        return 0
+    opened: dict[str, Any] = {}
+    for path in old:
+        name = json.loads(path.read_text(encoding="utf-8"))["dataset"]["name"]
+        if name not in opened:
+            opened[name] = resolve_dataset(args.dataset or name, progress=not args.no_progress)
+        record = upgrade_record(path, opened[name])
+        print(f"{path}: upgraded ({record.full.pedestrians} pedestrians in full)")
     return 0
 
 
@@ -489,17 +517,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("compare", help="paired bootstrap differences with 95 %% intervals",
-                       description="Paired bootstrap differences A - B with 95 % intervals, "
-                       "from the stored per-instance values. Every verdict states the number n "
-                       "of paired instances; with fewer than 30 there is no verdict (the "
-                       "difference and interval are still shown).")
+                       description="Paired differences A - B with 95 % intervals and "
+                       "Holm-adjusted verdicts, from the stored per-instance values of every "
+                       "seed of A and B: a two-level bootstrap over training seeds and "
+                       "pedestrians. Each cell states its instances and pedestrians; under 20 "
+                       "pedestrians there is no verdict.")
     p.add_argument("--predictor", action="append", required=True, help="A, then B")
     _add_common(p, results=True)
-    p.add_argument("--subset", default="full",
-                   help="an evaluation set both records hold: full (default), motion_changes, "
-                        "or one the dataset declares, e.g. initiation")
+    p.add_argument("--baseline", metavar="DIR",
+                   help="read B from this records folder, e.g. the committed "
+                   "leaderboard/records, instead of --results")
+    p.add_argument("--subset", action="append",
+                   help="an evaluation set both records hold (repeatable; default: every "
+                   "one): full, motion_changes, or one the dataset declares, e.g. initiation")
     p.add_argument("--metric", help="one metric (default: all shared)")
     p.add_argument("--horizon", type=float, help="one horizon in seconds, e.g. 3.0")
+    p.add_argument("--resample", choices=["pedestrians", "instances"], default="pedestrians",
+                   help="pedestrians (default): seeds, then pedestrians with all their "
+                   "windows; instances: the older interval over independent instances")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_compare)
 
@@ -510,6 +545,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-figures", action="store_true",
                    help="skip the PNGs (metrics against horizon, mode-weight reliability)")
     p.set_defaults(func=cmd_leaderboard)
+
+    p = sub.add_parser("upgrade-records", help="rewrite records of an older pedbench in the "
+                       "current format from their own per-instance values")
+    _add_common(p, results=True)
+    p.set_defaults(func=cmd_upgrade_records)
 
     p = sub.add_parser("show", help="history crops and bird's-eye forecast of one instance")
     p.add_argument("--predictor", required=True)

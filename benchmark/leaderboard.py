@@ -1,27 +1,40 @@
 """Leaderboard rendering: one value matrix per dataset, two thin writers (Markdown, LaTeX).
 
 The layout is the paper's Table I: metric groups as row blocks (RMS for unimodal predictors;
-predRMS, minADE, minFDE, expRMS, NLL for multimodal ones), one row per predictor, columns
-every evaluation set of the records (Full, Motion changes, then any other by name) at each of
-the dataset's horizons, the best value of each column of a block in bold (compared at the
-printed precision, so ties are all bold). A last block, ECE, gives the expected calibration
-error of the mode weights of multimodal predictors, one value per evaluation set at the last
-horizon. Everything comes from result records alone and the output is deterministic:
-records are sorted, and nothing time- or machine-dependent is printed.
+predRMS, minADE, minFDE, expRMS, NLL for multimodal ones), one row per predictor's run group
+(the mean over its training seeds), columns every evaluation set of the records (Full,
+Motion changes, then any other by name) at each of the dataset's horizons. A value is in
+bold only where it beats every other row of its block and column by a paired two-level
+bootstrap verdict (DESIGN §6), Holm-adjusted over every such test of the table; a best value
+that no verdict supports is not bold. A last block, ECE, gives the expected calibration
+error of the mode weights of multimodal predictors, one value per evaluation set at the
+last horizon. Every value is recomputed from the per-instance values (a record whose stored
+number disagrees is refused when it is read), and the output is deterministic: groups are
+sorted, and nothing time- or machine-dependent is printed.
 """
 
 from __future__ import annotations
 
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
-from pathlib import Path
+from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
+from benchmark import bootstrap, compare
+from benchmark.compare import RunGroup, group_value
 from benchmark.errors import ResultError
-from benchmark.metrics import CALIBRATION_BINS, ECE, METRICS, TABLE_METRICS, MetricInfo
+from benchmark.metrics import (
+    CALIBRATION_BINS,
+    ECE,
+    METRICS,
+    TABLE_METRICS,
+    MetricInfo,
+    mode_calibration,
+)
 from benchmark.published import PUBLISHED_ETH_UCY, PublishedEthUcy
-from benchmark.results import Record, ordered_sets
+from benchmark.results import ordered_sets
 
 SET_TITLES = {"full": "Full", "motion_changes": "Motion changes", "initiation": "Initiation"}
 #: Row blocks: the metrics of the paper's Table I, then the calibration of the mode weights.
@@ -52,6 +65,7 @@ class DatasetTable:
     counts: Mapping[str, int]  # evaluation set -> instances, in table order
     blocks: tuple[Block, ...]
     predictors: tuple[Mapping[str, Any], ...]  # provenance rows
+    pedestrians: Mapping[str, int | None] = field(default_factory=dict)  # set -> persons
 
     @property
     def sets(self) -> tuple[str, ...]:
@@ -77,79 +91,124 @@ def metric_info(metric: str) -> MetricInfo:
     return ECE if metric == ECE.name else METRICS[metric]
 
 
-Members = Sequence[tuple[Path, Record]]
+def group_ece(group: RunGroup, subset: str) -> float | None:
+    """Mean over the group's seeds of the ECE recomputed from the stored mode weights (the
+    record's own ECE for a record upgraded from a schema that stored no weights)."""
+    eces = []
+    for record, values in zip(group.records, group.values(subset), strict=True):
+        calibration = record.evaluations[subset].calibration
+        if calibration is None or len(values.instance_ids) == 0:
+            return None
+        if values.weights is None:
+            eces.append(np.nan if calibration.ece is None else calibration.ece)
+            continue
+        table = mode_calibration(np.asarray(values.weights, np.float64), values.closest)
+        eces.append(table.ece)
+    value = float(np.mean(eces))
+    return value if np.isfinite(value) else None
 
 
-def group_records(records: Members) -> dict[str, list[tuple[Path, Record]]]:
-    """Records by dataset name; records of one name must share one fingerprint."""
-    groups: dict[str, list[tuple[Path, Record]]] = defaultdict(list)
-    for path, record in records:
-        groups[record.dataset.name].append((path, record))
-    for name, members in groups.items():
-        prints = sorted({r.dataset.fingerprint for _, r in members})
-        if len(prints) > 1:
-            stale = ", ".join(f"{p} ({r.dataset.fingerprint[:12]})"
-                              for p, r in sorted(members, key=lambda m: m[0]))
-            raise ResultError(
-                f"records for dataset {name!r} come from different builds of it: {stale}; "
-                "re-run the stale predictors or remove their records"
-            )
-    return dict(groups)
-
-
-def _ece(record: Record, subset: str, horizon: str) -> float | None:
-    evaluation = record.evaluations.get(subset)
-    calibration = None if evaluation is None else evaluation.calibration
-    if calibration is None or calibration.horizon != horizon:
-        return None
-    return calibration.ece
-
-
-def dataset_table(members: Members) -> DatasetTable:
-    records = sorted((r for _, r in members), key=lambda r: r.predictor.name)
-    first = records[0]
+def dataset_table(groups: Sequence[RunGroup]) -> DatasetTable:
+    """The table of one dataset's run groups: every value is the mean over a group's seeds,
+    recomputed from the per-instance values; bold marks what a verdict supports
+    (:func:`_supported_best`)."""
+    groups = sorted(groups, key=lambda g: g.name)
+    first = groups[0].record
     horizons = first.full.horizons
     # Records of one build declare the same sets; a record that lacks one shows "—" there.
-    sets = ordered_sets(s for r in records for s in r.sets)
+    sets = ordered_sets(s for g in groups for s in g.sets)
     columns = [(s, h) for s in sets for h in horizons]
     blocks = []
     for metric in BLOCK_ORDER[:-1]:
-        rows = [(r.predictor.name, tuple(r.value(s, metric, h) for s, h in columns))
-                for r in records if metric in r.full.metrics]
-        if rows:
-            blocks.append(Block(metric, _mark_best(metric, rows, len(columns))))
-    rows = [(r.predictor.name, tuple(_ece(r, s, h) for s, h in columns))
-            for r in records if r.calibrated]
-    if rows:
-        blocks.append(Block(ECE.name, _mark_best(ECE.name, rows, len(columns)), horizons[-1]))
+        members = [g for g in groups if metric in g.record.full.metrics]
+        if members:
+            values = [tuple(group_value(g, s, metric, h) if s in g.sets else None
+                            for s, h in columns) for g in members]
+            blocks.append((metric, members, values, None))
+    members = [g for g in groups if g.record.calibrated]
+    if members:
+        values = [tuple(group_ece(g, s) if s in g.sets and h == horizons[-1] else None
+                        for s, h in columns) for g in members]
+        blocks.append((ECE.name, members, values, horizons[-1]))
+    best = _supported_best(blocks, columns)
+    table_blocks = tuple(
+        Block(metric, tuple(Row(g.name, vals, tuple(best.get((metric, g.name, c), False)
+                                                     for c in range(len(columns))))
+                            for g, vals in zip(members, values, strict=True)), horizon)
+        for metric, members, values, horizon in blocks)
     provenance = tuple(
-        {"name": r.predictor.name, "distribution": r.predictor.distribution,
-         "version": r.predictor.version, "modes": r.predictor.modes,
-         "inputs": ", ".join(r.predictor.inputs or ()),
-         "checkpoint": (r.predictor.checkpoint_sha256 or "")[:12] or "—"}
-        for r in records
+        {"name": g.name, "distribution": g.record.predictor.distribution,
+         "version": g.record.predictor.version, "modes": g.record.predictor.modes,
+         "inputs": ", ".join(g.record.predictor.inputs or ()),
+         "seeds": len(g.seeds) if g.trains else "—",
+         "checkpoint": (g.record.predictor.checkpoint_sha256 or "")[:12] or "—"}
+        for g in groups
     )
-    counts = {s: next(r.evaluations[s].n for r in records if s in r.evaluations) for s in sets}
+    counts = {s: next(g.record.evaluations[s].n for g in groups if s in g.sets) for s in sets}
+    people = {s: next(g.record.evaluations[s].pedestrians for g in groups if s in g.sets)
+              for s in sets}
     return DatasetTable(first.dataset.name, first.dataset.fingerprint, horizons,
-                        counts, tuple(blocks), provenance)
+                        counts, table_blocks, provenance, people)
 
 
-def _mark_best(metric: str, rows: list, ncols: int) -> tuple[Row, ...]:
-    info = metric_info(metric)
-    best = []
-    for col in range(ncols):
-        shown = [round(v[col], info.decimals) for _, v in rows if v[col] is not None]
-        if not shown:
-            best.append(None)
-            continue
-        best.append(min(shown) if info.lower_is_better else max(shown))
-    return tuple(
-        Row(name, values, tuple(
-            v is not None and best[c] is not None and round(v, info.decimals) == best[c]
-            for c, v in enumerate(values)
-        ))
-        for name, values in rows
-    )
+def _supported_best(blocks: list, columns: Sequence[tuple[str, str]]
+                    ) -> dict[tuple[str, str, int], bool]:
+    """(metric, predictor, column) -> True where the column's best value beats every other
+    row of its block by a paired two-level bootstrap verdict (DESIGN §6), the p-values
+    Holm-adjusted over every such test of the table; a cell of fewer than
+    :data:`benchmark.bootstrap.MIN_PEDESTRIANS` pedestrians is never bold."""
+    tests: list[tuple[str, str, int, float, int]] = []  # metric, best, column, p, people
+    for metric, members, values, _ in blocks:
+        info = metric_info(metric)
+        for c, (subset, horizon) in enumerate(columns):
+            shown = [(v[c], g) for g, v in zip(members, values, strict=True) if v[c] is not None]
+            if len(shown) < 2:
+                continue
+            shown.sort(key=lambda x: x[0] if info.lower_is_better else -x[0])
+            (top, leader), others = shown[0], shown[1:]
+            for value, other in others:
+                if value == top:
+                    tests.append((metric, leader.name, c, 1.0, 0))
+                    continue
+                found = _paired(leader, other, metric, subset, horizon)
+                better = (found.difference < 0) == info.lower_is_better
+                tests.append((metric, leader.name, c, found.p if better else 1.0,
+                              found.pedestrians))
+    if not tests:
+        return {}
+    adjusted = bootstrap.holm(np.array([t[3] for t in tests]))
+    verdict: dict[tuple[str, str, int], bool] = {}
+    for (metric, name, c, _, people), p in zip(tests, adjusted, strict=True):
+        key = (metric, name, c)
+        passed = p < bootstrap.ALPHA and people >= bootstrap.MIN_PEDESTRIANS
+        verdict[key] = verdict.get(key, True) and passed
+    return verdict
+
+
+@dataclass(frozen=True)
+class _Pair:
+    difference: float
+    p: float
+    pedestrians: int
+
+
+def _paired(a: RunGroup, b: RunGroup, metric: str, subset: str, horizon: str) -> _Pair:
+    if metric == ECE.name:
+        va, vb = a.values(subset), b.values(subset)
+        if any(v.weights is None for v in (*va, *vb)):  # upgraded records: no weights kept
+            return _Pair(0.0, 1.0, 0)
+        common, ra, rb = np.intersect1d(va[0].instance_ids, vb[0].instance_ids,
+                                        assume_unique=True, return_indices=True)
+        draws = bootstrap.draw(va[0].pedestrian_ids[ra], len(va), seed=compare.SEED)
+        found = bootstrap.paired_ece(
+            [np.asarray(v.weights[ra], np.float64) for v in va],
+            np.stack([v.closest[ra] for v in va]),
+            [np.asarray(v.weights[rb], np.float64) for v in vb],
+            np.stack([v.closest[rb] for v in vb]), draws, draws.with_seeds(len(vb)))
+        return _Pair(found.difference, found.p, draws.pedestrians)
+    (found,) = compare.compare(a, b, subsets=[subset], metric_names=[metric],
+                               horizons=[float(horizon)])
+    return _Pair(found.difference, found.p, found.pedestrians)
 
 
 def _fmt(value: float | None, decimals: int) -> str:
@@ -192,8 +251,11 @@ def _cells(t: DatasetTable, block: Block, row: Row, bold: str) -> list[str]:
 def markdown(tables: Sequence[DatasetTable], eth_ucy: EthUcyTable | None = None) -> str:
     lines = ["# pedbench leaderboard", "",
              "Generated by `pedbench leaderboard` from result records; do not edit by hand. "
-             "Lower is better for every metric; the best value of each column of a block is "
-             "in bold. Distances in metres, NLL in nats.", ""]
+             "Lower is better for every metric. Each value is the mean over a predictor's "
+             "training seeds; a value is in bold only where it beats every other row of its "
+             "block and column by a paired bootstrap over seeds and pedestrians, "
+             "Holm-adjusted over the table's comparisons (`pedbench compare` gives each "
+             "interval). Distances in metres, NLL in nats.", ""]
     for table in tables:
         lines += _markdown_table(table)
     if eth_ucy is not None:
@@ -202,7 +264,9 @@ def markdown(tables: Sequence[DatasetTable], eth_ucy: EthUcyTable | None = None)
 
 
 def _markdown_table(t: DatasetTable) -> list[str]:
-    counts = ", ".join(f"{set_title(s)}: n = {n}" for s, n in t.counts.items())
+    counts = ", ".join(f"{set_title(s)}: n = {n}" + (
+        f" ({t.pedestrians[s]} pedestrians)" if t.pedestrians.get(s) is not None else "")
+        for s, n in t.counts.items())
     header = ["Metric", "Predictor"] + [f"{set_title(s)} {_horizon_label(h)}"
                                          for s, h in t.columns]
     lines = [f"## Dataset `{t.dataset}`", "", f"Fingerprint `{t.fingerprint}`. {counts}.", "",
@@ -215,12 +279,12 @@ def _markdown_table(t: DatasetTable) -> list[str]:
             lines.append("| " + " | ".join(cells) + " |")
     if t.has_calibration:
         lines += ["", ECE_NOTE]
-    lines += ["", "| Predictor | Distribution | Version | Modes | Inputs | Checkpoint |",
-              "|---|---|---|---:|---|---|"]
+    lines += ["", "| Predictor | Distribution | Version | Modes | Inputs | Seeds | "
+              "Checkpoint (seed 0) |", "|---|---|---|---:|---|---:|---|"]
     for p in t.predictors:
         lines.append(f"| {p['name']} | {p['distribution']} | {p['version']} | "
                      f"{p['modes'] if p['modes'] is not None else '—'} | {p['inputs']} | "
-                     f"{p['checkpoint']} |")
+                     f"{p['seeds']} | {p['checkpoint']} |")
     return lines + [""]
 
 
@@ -309,46 +373,47 @@ class EthUcyTable:
     published: tuple[PublishedEthUcy, ...] = PUBLISHED_ETH_UCY
 
 
-def _scored(record: Record) -> list[tuple[str, str, str]]:
-    """(forecast, ADE metric, FDE metric) rows that ``record`` gives."""
-    if record.is_unimodal:
+def _scored(group: RunGroup) -> list[tuple[str, str, str]]:
+    """(forecast, ADE metric, FDE metric) rows that ``group`` gives."""
+    if group.record.is_unimodal:
         return [("single", "ADE", "FDE")]
-    modes = record.predictor.modes
+    modes = group.record.predictor.modes
     return [("most probable", "predADE", "predFDE"),
             (f"best of {modes if modes is not None else 'K'}", "minADE", "minFDE")]
 
 
-def eth_ucy_table(groups: Mapping[str, Members]) -> EthUcyTable | None:
+def eth_ucy_table(groups: Mapping[str, Sequence[RunGroup]]) -> EthUcyTable | None:
     folds = {name.removeprefix(ETH_UCY_PREFIX): members for name, members in groups.items()
              if name.startswith(ETH_UCY_PREFIX)}
     if not folds:
         return None
     scenes = tuple(s for s in ETH_UCY_SCENES if s in folds) + tuple(
         sorted(s for s in folds if s not in ETH_UCY_SCENES))
-    by_predictor: dict[str, dict[str, Record]] = defaultdict(dict)
+    by_predictor: dict[str, dict[str, RunGroup]] = defaultdict(dict)
     horizons = set()
     for scene in scenes:
-        for _, record in folds[scene]:
-            by_predictor[record.predictor.name][scene] = record
-            horizons.add(record.full.horizons[-1])
+        for group in folds[scene]:
+            by_predictor[group.name][scene] = group
+            horizons.add(group.record.full.horizons[-1])
     if len(horizons) != 1:
         raise ResultError(f"ETH/UCY records disagree on the final horizon: {sorted(horizons)}")
     horizon = horizons.pop()
     rows = []
     for name in sorted(by_predictor):
-        records = by_predictor[name]
-        first = next(iter(records.values()))
+        members = by_predictor[name]
+        first = next(iter(members.values()))
         for forecast, ade, fde in _scored(first):
             cells = []
             for scene in scenes:
-                full = records[scene].full if scene in records else None
-                cells.append((None, None) if full is None else
-                             (full.value(ade, horizon), full.value(fde, horizon)))
+                group = members.get(scene)
+                cells.append((None, None) if group is None else
+                             (group_value(group, "full", ade, horizon),
+                              group_value(group, "full", fde, horizon)))
             complete = [c for c in cells if c[0] is not None and c[1] is not None]
             average = ((sum(c[0] for c in complete) / len(complete),
                         sum(c[1] for c in complete) / len(complete))
                        if len(complete) == len(scenes) else (None, None))
-            rows.append(EthUcyRow(name, forecast, first.predictor.modes,
+            rows.append(EthUcyRow(name, forecast, first.record.predictor.modes,
                                   tuple(cells) + (average,)))
     return EthUcyTable(horizon, scenes, tuple(rows))
 
@@ -428,19 +493,25 @@ def order_datasets(names: Sequence[str], first: str) -> list[str]:
     return sorted(names, key=lambda n: (n != first, n))
 
 
-def render(records: Members, *, first: str = "synthetic", datasets: Sequence[str] | None = None
-           ) -> tuple[str, str, dict[str, list[tuple[Path, Record]]]]:
-    """(Markdown, LaTeX, records by dataset) for the given records."""
-    if not records:
+def render(groups: Mapping[str, Sequence[RunGroup]], *, first: str = "synthetic",
+           datasets: Sequence[str] | None = None) -> tuple[str, str]:
+    """(Markdown, LaTeX) of the run groups by dataset (:func:`benchmark.compare.load_groups`)."""
+    if not groups:
         raise ResultError("no result records found; run 'pedbench run --predictor NAME' first")
-    groups = group_records(records)
     if datasets:
         unknown = [d for d in datasets if d not in groups]
         if unknown:
             raise ResultError(f"no records for dataset(s) {', '.join(unknown)}; have: "
                               f"{', '.join(sorted(groups))}")
         groups = {d: groups[d] for d in datasets}
+    for name, members in groups.items():
+        prints = sorted({g.record.dataset.fingerprint for g in members})
+        if len(prints) > 1:
+            stale = ", ".join(f"{g.name} ({g.record.dataset.fingerprint[:12]})"
+                              for g in members)
+            raise ResultError(
+                f"records for dataset {name!r} come from different builds of it: {stale}; "
+                "re-run the stale predictors or remove their records")
     tables = [dataset_table(groups[name]) for name in order_datasets(list(groups), first)]
     eth = eth_ucy_table(groups)
-    return markdown(tables, eth), latex(tables, eth), groups
-
+    return markdown(tables, eth), latex(tables, eth)

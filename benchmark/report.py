@@ -65,8 +65,16 @@ def _calibration_line(record: Record) -> str:
 
 
 def compare_table(differences: Sequence[Difference], a: str, b: str) -> str:
-    rows = [[d.metric, f"{float(d.horizon):g} s", f"{d.value_a:.3f}", f"{d.value_b:.3f}",
-             f"{d.difference:+.3f}", f"[{d.ci95[0]:+.3f}, {d.ci95[1]:+.3f}]",
-             d.verdict(a, b)] for d in differences]
-    header = ["metric", "horizon", a, b, f"{a} − {b}", "95 % CI", "verdict"]
+    """One row per cell: set, metric, horizon, both values, A − B with its interval, the
+    Holm-adjusted p-value, the verdict, and the instances and pedestrians it rests on."""
+    rows = [[d.subset, d.metric, f"{float(d.horizon):g} s", f"{d.value_a:.3f}",
+             f"{d.value_b:.3f}", f"{d.difference:+.3f}",
+             f"[{d.ci95[0]:+.3f}, {d.ci95[1]:+.3f}]", _p(d.p_holm), d.verdict(a, b),
+             f"{d.n} / {d.pedestrians}"] for d in differences]
+    header = ["set", "metric", "horizon", a, b, f"{a} − {b}", "95 % CI", "p (Holm)",
+              "verdict", "n / pedestrians"]
     return tabulate(rows, header, disable_numparse=True)
+
+
+def _p(p: float) -> str:
+    return "< 1e-6" if p < 1e-6 else f"{p:.2g}"

@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from benchmark.errors import ResultError
 from benchmark.fileio import write_bytes_atomic, write_json_atomic
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 INSTANCES_SUFFIX = ".instances.npz"
 #: Between a predictor's name and its seed in the file name of a record of seed s > 0.
 SEED_SEPARATOR = "@seed-"
@@ -41,9 +41,16 @@ _HORIZON_KEY = re.compile(r"^\d+\.\d$")
 _NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")
 #: Mode weights may exceed 1 by the forecast validator's tolerance on their sum.
 _WEIGHT_SLACK = 1e-6
-#: Array name of the instance ids of an evaluation set in the npz file ("<set>/instance_id";
-#: values are "<set>/<metric>/<horizon key>").
+#: Array names in the per-instance file: the identity (a JSON string), every test instance's
+#: id and pedestrian, each evaluation set's rows ("set/<name>"; full has none: every row),
+#: the values ("value/<metric>/<horizon key>"), and the mode weights and closest modes.
+_IDENTITY = "identity"
 _IDS = "instance_id"
+_PEDESTRIANS = "pedestrian_id"
+_SET = "set"
+_VALUE = "value"
+_WEIGHTS = "weights"
+_CLOSEST = "closest"
 
 
 def horizon_key(horizon_s: float) -> str:
@@ -91,22 +98,30 @@ class Calibration:
     bin the (instance, mode) pairs, their mean weight and how often that mode was the closest
     (:func:`benchmark.metrics.mode_calibration`); None where a bin is empty."""
 
+    OPTIONAL: ClassVar[tuple[str, ...]] = ("ece_ci95",)
+
     horizon: str  # horizon key, e.g. "3.0"
     ece: float | None
     count: tuple[int, ...]
     confidence: tuple[float | None, ...]
     accuracy: tuple[float | None, ...]
+    ece_ci95: tuple[float | None, float | None] | None = None
+    omitted: frozenset[str] = field(default=frozenset(), repr=False, compare=False)
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Calibration:
         bins = data["bins"]
+        ci = data.get("ece_ci95")
         return cls(data["horizon"], data["ece"], tuple(bins["count"]),
-                   tuple(bins["confidence"]), tuple(bins["accuracy"]))
+                   tuple(bins["confidence"]), tuple(bins["accuracy"]),
+                   None if ci is None else tuple(ci), _omitted(cls, data))
 
     def to_json(self) -> dict[str, Any]:
-        return {"horizon": self.horizon, "ece": self.ece,
-                "bins": {"count": list(self.count), "confidence": list(self.confidence),
-                         "accuracy": list(self.accuracy)}}
+        return _without_omitted({
+            "horizon": self.horizon, "ece": self.ece,
+            "ece_ci95": None if self.ece_ci95 is None else list(self.ece_ci95),
+            "bins": {"count": list(self.count), "confidence": list(self.confidence),
+                     "accuracy": list(self.accuracy)}}, self.omitted)
 
 
 @dataclass(frozen=True)
@@ -114,11 +129,12 @@ class Evaluation:
     """One evaluation set of a record: its instance count, every metric at every horizon
     (metric -> horizon key -> estimate) and, for multimodal predictors, the calibration."""
 
-    OPTIONAL: ClassVar[tuple[str, ...]] = ("calibration",)
+    OPTIONAL: ClassVar[tuple[str, ...]] = ("calibration", "pedestrians")
 
     n: int
     metrics: Mapping[str, Mapping[str, Estimate]]
     calibration: Calibration | None = None
+    pedestrians: int | None = None  # the persons the n instances follow
     omitted: frozenset[str] = field(default=frozenset(), repr=False, compare=False)
 
     @property
@@ -143,11 +159,12 @@ class Evaluation:
         calibration = data.get("calibration")
         return cls(data["n"], metrics,
                    None if calibration is None else Calibration.from_json(calibration),
-                   _omitted(cls, data))
+                   data.get("pedestrians"), _omitted(cls, data))
 
     def to_json(self) -> dict[str, Any]:
         return _without_omitted({
             "n": self.n,
+            "pedestrians": self.pedestrians,
             "metrics": {m: {h: e.value for h, e in by_h.items()}
                         for m, by_h in self.metrics.items()},
             "ci95": {m: {h: list(e.ci95) for h, e in by_h.items()}
@@ -162,7 +179,7 @@ class PredictorEntry:
     it, its full config, its checkpoint's hash (None for predictors that do not learn), its
     inputs and its number of modes K."""
 
-    OPTIONAL: ClassVar[tuple[str, ...]] = ("checkpoint_sha256", "inputs", "modes")
+    OPTIONAL: ClassVar[tuple[str, ...]] = ("checkpoint_sha256", "inputs", "modes", "requires")
 
     name: str
     distribution: str
@@ -171,20 +188,23 @@ class PredictorEntry:
     checkpoint_sha256: str | None = None
     inputs: tuple[str, ...] | None = None
     modes: int | None = None
+    requires: tuple[str, ...] | None = None  # predictors whose training this one builds on
     omitted: frozenset[str] = field(default=frozenset(), repr=False, compare=False)
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> PredictorEntry:
-        inputs = data.get("inputs")
+        inputs, requires = data.get("inputs"), data.get("requires")
         return cls(data["name"], data["distribution"], data["version"], data["config"],
                    data.get("checkpoint_sha256"), None if inputs is None else tuple(inputs),
-                   data.get("modes"), _omitted(cls, data))
+                   data.get("modes"), None if requires is None else tuple(requires),
+                   _omitted(cls, data))
 
     def to_json(self) -> dict[str, Any]:
         return _without_omitted({
             "name": self.name, "distribution": self.distribution, "version": self.version,
             "config": dict(self.config), "checkpoint_sha256": self.checkpoint_sha256,
             "inputs": None if self.inputs is None else list(self.inputs), "modes": self.modes,
+            "requires": None if self.requires is None else list(self.requires),
         }, self.omitted)
 
 
@@ -331,10 +351,15 @@ class Record:
 @dataclass(frozen=True)
 class InstanceValues:
     """Per-instance metric contributions of one evaluation set, row for row: squared
-    distances (m²) for the RMS metrics, the value itself for the others (DESIGN §6)."""
+    distances (m²) for the RMS metrics, the value itself for the others (DESIGN §6), each
+    instance's pedestrian and, for multimodal predictors, its mode weights and the index of
+    its closest mode at the last horizon (for the calibration's interval)."""
 
     instance_ids: NDArray[np.int64]  # (N,)
-    values: Mapping[str, Mapping[str, NDArray[np.float64]]]  # metric -> horizon key -> (N,)
+    values: Mapping[str, Mapping[str, NDArray[np.floating]]]  # metric -> horizon key -> (N,)
+    pedestrian_ids: NDArray[np.int64] | None = None  # (N,)
+    weights: NDArray[np.float32] | None = None  # (N, K)
+    closest: NDArray[np.int64] | None = None  # (N,)
 
     @property
     def metric_names(self) -> frozenset[str]:
@@ -345,9 +370,38 @@ class InstanceValues:
         """Horizon keys, in increasing seconds."""
         return by_horizon({h for by_h in self.values.values() for h in by_h})
 
-    def of(self, metric: str, horizon: str) -> NDArray[np.float64]:
+    def of(self, metric: str, horizon: str) -> NDArray[np.floating]:
         """(N,) contributions of ``metric`` at ``horizon``."""
         return self.values[metric][horizon]
+
+
+@dataclass(frozen=True)
+class InstanceTable:
+    """Every test instance's values once, as stored beside a record: the evaluation sets
+    are rows of it (``None``: every row, as ``full`` is), not copies."""
+
+    instance_ids: NDArray[np.int64]  # (N,)
+    pedestrian_ids: NDArray[np.int64]  # (N,)
+    values: Mapping[str, Mapping[str, NDArray[np.floating]]]  # metric -> horizon -> (N,)
+    sets: Mapping[str, NDArray[np.int64] | None]  # set -> rows, in table order
+    weights: NDArray[np.float32] | None = None  # (N, K)
+    closest: NDArray[np.int64] | None = None  # (N,)
+
+    def of_set(self, name: str) -> InstanceValues:
+        """The values of evaluation set ``name``."""
+        rows = self.sets[name]
+        if rows is None:
+            return InstanceValues(self.instance_ids, self.values, self.pedestrian_ids,
+                                  self.weights, self.closest)
+        return InstanceValues(
+            self.instance_ids[rows],
+            {m: {h: v[rows] for h, v in by_h.items()} for m, by_h in self.values.items()},
+            self.pedestrian_ids[rows],
+            None if self.weights is None else self.weights[rows],
+            None if self.closest is None else self.closest[rows])
+
+    def by_set(self) -> dict[str, InstanceValues]:
+        return {name: self.of_set(name) for name in self.sets}
 
 
 # --- storage -------------------------------------------------------------------------------
@@ -382,17 +436,32 @@ def instances_path(path: Path) -> Path:
     return path.with_name(path.name.removesuffix(".json") + INSTANCES_SUFFIX)
 
 
-def write_record(path: Path, record: Record, instances: Mapping[str, InstanceValues]) -> Record:
+def write_record(path: Path, record: Record, table: InstanceTable) -> Record:
     """Write the per-instance values, then the record that names their hash; each through a
     temporary file and a rename, so a reader never sees a record without its values. Returns
-    the record as written (with its ``per_instance`` entry)."""
+    the record as written (with its ``per_instance`` entry).
+
+    The values are stored as float32 (no digit a table shows changes), compressed, with the
+    record's identity (:func:`_identity`) inside the file, which :func:`read_table` checks
+    against the record that names it."""
     validate_record(record.to_json(), source=str(path))
-    arrays = {}
-    for subset, values in instances.items():
-        arrays[f"{subset}/{_IDS}"] = np.asarray(values.instance_ids)
-        for metric, by_h in values.values.items():
-            for horizon, column in by_h.items():
-                arrays[f"{subset}/{metric}/{horizon}"] = np.asarray(column)
+    if list(table.sets) != list(record.evaluations):
+        raise ResultError(f"{path}: per-instance sets {list(table.sets)} are not the record's "
+                          f"evaluation sets {list(record.evaluations)}")
+    arrays: dict[str, np.ndarray] = {
+        _IDENTITY: np.array(json.dumps(_identity(record), sort_keys=True)),
+        _IDS: np.asarray(table.instance_ids, dtype=np.int64),
+        _PEDESTRIANS: np.asarray(table.pedestrian_ids, dtype=np.int64),
+    }
+    for subset, rows in table.sets.items():
+        if rows is not None:
+            arrays[f"{_SET}/{subset}"] = np.asarray(rows, dtype=np.int32)
+    for metric, by_h in table.values.items():
+        for horizon, column in by_h.items():
+            arrays[f"{_VALUE}/{metric}/{horizon}"] = np.asarray(column, dtype=np.float32)
+    if table.weights is not None:
+        arrays[_WEIGHTS] = np.asarray(table.weights, dtype=np.float32)
+        arrays[_CLOSEST] = np.asarray(table.closest, dtype=np.int16)
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **dict(sorted(arrays.items())))
     payload = buffer.getvalue()
@@ -404,20 +473,43 @@ def write_record(path: Path, record: Record, instances: Mapping[str, InstanceVal
     return written
 
 
+def _identity(record: Record) -> dict[str, Any]:
+    """What binds a per-instance file to its record: predictor, seed, dataset fingerprint
+    and the size of every evaluation set."""
+    return {"predictor": record.predictor.name, "seed": record.seed or 0,
+            "fingerprint": record.dataset.fingerprint,
+            "sets": {name: e.n for name, e in record.evaluations.items()}}
+
+
 def read_record(path: Path) -> Record:
-    """Read and validate one record; raises ResultError naming the file and the problem."""
+    """Read and validate one record; raises ResultError naming the file and the problem,
+    also when the file's name stands for another predictor or seed than the record's."""
     try:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ResultError(f"{path}: no such result record") from None
+    except IsADirectoryError:
+        raise ResultError(f"{path}: is a folder, not a result record") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ResultError(f"{path}: not valid JSON ({exc}); re-run the predictor") from None
-    return Record.from_json(data, source=str(path))
+    record = Record.from_json(data, source=str(path))
+    named = parse_record_name(Path(path))
+    held = (record.predictor.name, record.seed or 0)
+    if named is not None and named != held:
+        proper = record_path(Path(path).parent, record.dataset.name, *held).name
+        raise ResultError(
+            f"{path}: the file name stands for {_label(*named)} but it holds the record of "
+            f"{_label(*held)}; rename it to {proper} or re-run the predictor")
+    return record
 
 
-def read_instances(path: Path, record: Record) -> dict[str, InstanceValues]:
-    """The per-instance values stored beside a record, by evaluation set, checked against
-    the record's hash."""
+def _label(predictor: str, seed: int) -> str:
+    return f"{predictor!r} seed {seed}"
+
+
+def read_table(path: Path, record: Record) -> InstanceTable:
+    """The per-instance values stored beside a record, checked against the record's hash
+    and identity (predictor, seed, fingerprint, set sizes)."""
     entry = record.per_instance
     if entry is None:
         raise ResultError(f"{path}: the record names no per-instance file; re-run the predictor")
@@ -426,26 +518,58 @@ def read_instances(path: Path, record: Record) -> dict[str, InstanceValues]:
         payload = npz.read_bytes()
     except FileNotFoundError:
         raise ResultError(f"{npz}: per-instance values missing; re-run the predictor") from None
+    except IsADirectoryError:
+        raise ResultError(f"{npz}: is a folder, not per-instance values; re-run the "
+                          "predictor") from None
     if hashlib.sha256(payload).hexdigest() != entry.sha256:
         raise ResultError(f"{npz}: does not match the SHA-256 in {path}; re-run the predictor")
-    ids: dict[str, np.ndarray] = {}
-    values: dict[str, dict[str, dict[str, np.ndarray]]] = {}
-    with np.load(io.BytesIO(payload), allow_pickle=False) as data:
-        for key in data.files:
-            subset, _, name = key.partition("/")
-            if name == _IDS:
-                ids[subset] = data[key]
-                continue
-            metric, _, horizon = name.partition("/")
-            if not _HORIZON_KEY.match(horizon):
-                raise ResultError(f"{npz}: array {key!r} is not <set>/<metric>/<horizon>; "
-                                  "re-run the predictor")
-            values.setdefault(subset, {}).setdefault(metric, {})[horizon] = data[key]
-    missing = sorted(set(values) - set(ids))
-    if missing:
-        raise ResultError(f"{npz}: no instance ids for {', '.join(missing)}; re-run the "
-                          "predictor")
-    return {s: InstanceValues(ids[s], values.get(s, {})) for s in ordered_sets(ids)}
+    try:
+        with np.load(io.BytesIO(payload), allow_pickle=False) as data:
+            arrays = {key: data[key] for key in data.files}
+    except (ValueError, OSError, EOFError) as exc:
+        raise ResultError(f"{npz}: not a readable per-instance file ({exc}); re-run the "
+                          "predictor") from None
+    if _IDENTITY not in arrays:
+        raise ResultError(f"{npz}: per-instance values of an older pedbench (no identity, "
+                          "no pedestrian ids); re-run the predictor")
+    identity = json.loads(str(arrays.pop(_IDENTITY)))
+    if identity != _identity(record):
+        field_name = next(k for k in _identity(record) if identity.get(k) != _identity(record)[k])
+        raise ResultError(
+            f"{npz}: belongs to another record ({field_name} {identity.get(field_name)!r} "
+            f"against {_identity(record)[field_name]!r} in {Path(path).name}); re-run the "
+            "predictor")
+    ids, peds = arrays.pop(_IDS), arrays.pop(_PEDESTRIANS)
+    weights, closest = arrays.pop(_WEIGHTS, None), arrays.pop(_CLOSEST, None)
+    sets: dict[str, np.ndarray | None] = {}
+    values: dict[str, dict[str, np.ndarray]] = {}
+    for key, array in arrays.items():
+        kind, _, name = key.partition("/")
+        if kind == _SET:
+            sets[name] = array.astype(np.int64)
+            continue
+        metric, _, horizon = name.partition("/")
+        if kind != _VALUE or not _HORIZON_KEY.match(horizon) or array.shape != ids.shape:
+            raise ResultError(f"{npz}: array {key!r} is not value/<metric>/<horizon> of one "
+                              "value per instance; re-run the predictor")
+        values.setdefault(metric, {})[horizon] = array
+    ordered = {}
+    for name in record.evaluations:
+        rows = None if name == "full" else sets.get(name)
+        size = len(ids) if rows is None else len(rows)
+        if name != "full" and rows is None or size != record.evaluations[name].n or \
+                rows is not None and len(rows) and not 0 <= rows.min() <= rows.max() < len(ids):
+            raise ResultError(f"{npz}: evaluation set {name!r} does not hold the "
+                              f"{record.evaluations[name].n} instances {Path(path).name} "
+                              "counts; re-run the predictor")
+        ordered[name] = rows
+    return InstanceTable(ids, peds, values, ordered, weights,
+                         None if closest is None else closest.astype(np.int64))
+
+
+def read_instances(path: Path, record: Record) -> dict[str, InstanceValues]:
+    """The per-instance values of each evaluation set of a record (:func:`read_table`)."""
+    return read_table(path, record).by_set()
 
 
 def load_records(results_dir: Path, dataset_name: str | None = None) -> list[tuple[Path, Record]]:
@@ -497,9 +621,10 @@ def validate_record(record: Any, *, source: str) -> None:
     need(predictor, "config", dict, "predictor.")
     may(predictor, "checkpoint_sha256", str, "predictor.")
     may(predictor, "modes", int, "predictor.")
-    inputs = may(predictor, "inputs", list, "predictor.")
-    if inputs is not None and not all(isinstance(i, str) for i in inputs):
-        raise ResultError(f"{source}: field predictor.'inputs' must list input names")
+    for key in ("inputs", "requires"):
+        names = may(predictor, key, list, "predictor.")
+        if names is not None and not all(isinstance(i, str) for i in names):
+            raise ResultError(f"{source}: field predictor.{key!r} must list names")
     dataset = need(record, "dataset", dict, "")
     for key in ("name", "fingerprint", "split"):
         need(dataset, key, str, "dataset.")
@@ -515,6 +640,8 @@ def validate_record(record: Any, *, source: str) -> None:
         where = f"evaluations.{subset}."
         if need(block, "n", int, where) < 0:
             raise ResultError(f"{source}: {where}n is negative")
+        if (may(block, "pedestrians", int, where) or 0) > block["n"]:
+            raise ResultError(f"{source}: {where}pedestrians exceeds n")
         metrics = need(block, "metrics", dict, where)
         intervals = need(block, "ci95", dict, where)
         for metric, by_horizon in metrics.items():
@@ -560,6 +687,10 @@ def _check_calibration(calibration: Any, where: str, source: str) -> None:
     ece = calibration.get("ece", "missing")
     if ece is not None and not (_is_number(ece) and 0.0 <= ece <= 1.0 + _WEIGHT_SLACK):
         raise ResultError(f"{source}: {where}.ece is {ece!r}; expected a number in [0, 1]")
+    ci = calibration.get("ece_ci95")
+    if ci is not None and not (isinstance(ci, list) and len(ci) == 2
+                               and all(v is None or _is_number(v) for v in ci)):
+        raise ResultError(f"{source}: {where}.ece_ci95 is not [lo, hi]")
     bins = calibration.get("bins")
     if not isinstance(bins, dict):
         raise ResultError(f"{source}: {where}.bins is missing")

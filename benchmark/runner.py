@@ -9,7 +9,6 @@ for bootstrap intervals and paired comparisons, and one result record is written
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 import sys
 import time
@@ -22,18 +21,16 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from benchmark import __version__, metrics, paths, registry
+from benchmark import __version__, estimates, metrics, paths, registry
 from benchmark.checkpoints import CheckpointState, ensure_trained
 from benchmark.data.catalog import resolve_dataset
 from benchmark.data.format import Dataset, Split
 from benchmark.errors import PedbenchError
 from benchmark.protocol import Forecast, is_trainable, requirements, validate_forecast
 from benchmark.results import (
-    Calibration,
     DatasetEntry,
-    Estimate,
     Evaluation,
-    InstanceValues,
+    InstanceTable,
     PredictorEntry,
     Record,
     Runtime,
@@ -45,8 +42,6 @@ from benchmark.results import (
 #: Instances per predict call for predictors that read images; positions-only ones get more.
 CROP_BATCH = 128
 POSITION_BATCH = 4096
-BOOTSTRAP_RESAMPLES = 1000
-BOOTSTRAP_SEED = 0
 
 
 class SkipPredictor(PedbenchError):
@@ -204,52 +199,30 @@ def score(dataset: Dataset, predictor: Any, name: str, *, progress: bool = True,
     return Scores(values, predict_s, modes, np.concatenate(weights), np.concatenate(closest))
 
 
-def _finite(value: float) -> float | None:
-    return float(value) if math.isfinite(value) else None
+def instance_table(scores: Scores, dataset: Dataset) -> InstanceTable:
+    """The per-instance values of the test split as a record stores them: float32 values
+    (the record's numbers are computed from these, so a reader recomputes them exactly),
+    each instance's pedestrian, the evaluation sets as rows, and the mode weights with the
+    closest mode for the calibration."""
+    split = dataset.split("test")
+    values = {metric: {horizon_key(h): np.asarray(by_step[step], dtype=np.float32)
+                       for h, step in zip(dataset.horizons_s, dataset.horizon_steps,
+                                          strict=True)}
+              for metric, by_step in scores.values.items()}
+    multimodal = scores.modes > 1
+    return InstanceTable(
+        split.instance_ids, split.pedestrian_ids, values,
+        {subset: dataset.evaluation_rows(subset) for subset in dataset.evaluation_sets},
+        np.asarray(scores.weights, dtype=np.float32) if multimodal else None,
+        scores.closest if multimodal else None)
 
 
-def _calibration(scores: Scores, rows: np.ndarray | None,
-                 dataset: Dataset) -> Calibration | None:
-    """Reliability of the mode weights at the last horizon (None for K = 1)."""
-    if scores.modes < 2:
-        return None
-    weights = scores.weights if rows is None else scores.weights[rows]
-    closest = scores.closest if rows is None else scores.closest[rows]
-    table = metrics.mode_calibration(weights, closest)
-    return Calibration(horizon_key(dataset.horizons_s[-1]), _finite(table.ece),
-                       tuple(int(c) for c in table.count),
-                       tuple(_finite(v) for v in table.confidence),
-                       tuple(_finite(v) for v in table.accuracy))
-
-
-def evaluations(scores: Scores,
-                dataset: Dataset) -> tuple[dict[str, Evaluation], dict[str, InstanceValues]]:
-    """Every evaluation set of the dataset, and the per-instance values to store beside it.
-
-    An empty evaluation set (possible on small data) is recorded with n = 0 and null
-    metrics and intervals."""
-    out, instances = {}, {}
-    test_ids = dataset.split("test").instance_ids
-    for subset in dataset.evaluation_sets:
-        rows = dataset.evaluation_rows(subset)
-        n = int(len(test_ids) if rows is None else len(rows))
-        estimates: dict[str, dict[str, Estimate]] = {}
-        stored: dict[str, dict[str, np.ndarray]] = {}
-        for metric, by_step in scores.values.items():
-            estimates[metric], stored[metric] = {}, {}
-            for horizon_s, step in zip(dataset.horizons_s, dataset.horizon_steps, strict=True):
-                per = by_step[step] if rows is None else by_step[step][rows]
-                key = horizon_key(horizon_s)
-                value, lo, hi = math.nan, math.nan, math.nan
-                if n:
-                    value = metrics.aggregate(metric, per)
-                    lo, hi = metrics.bootstrap_ci(metric, per, resamples=BOOTSTRAP_RESAMPLES,
-                                                  seed=BOOTSTRAP_SEED)
-                estimates[metric][key] = Estimate(_finite(value), (_finite(lo), _finite(hi)))
-                stored[metric][key] = per
-        out[subset] = Evaluation(n, estimates, _calibration(scores, rows, dataset))
-        instances[subset] = InstanceValues(test_ids if rows is None else test_ids[rows], stored)
-    return out, instances
+def evaluations(table: InstanceTable, dataset: Dataset) -> dict[str, Evaluation]:
+    """Every evaluation set of the dataset (:func:`benchmark.estimates.evaluation`); an
+    empty set (possible on small data) is recorded with n = 0 and null values."""
+    horizon = horizon_key(dataset.horizons_s[-1])
+    return {subset: estimates.evaluation(table.of_set(subset), horizon)
+            for subset in table.sets}
 
 
 def run(cfg: RunConfig, dataset: Dataset | None = None) -> RunOutcome:
@@ -260,7 +233,8 @@ def run(cfg: RunConfig, dataset: Dataset | None = None) -> RunOutcome:
     checkpoint = checkpoint_for(cfg, dataset, plugin, predictor)
     scores = score(dataset, predictor, plugin.name, progress=cfg.progress)
     predict_s = scores.predict_s
-    by_set, instances = evaluations(scores, dataset)
+    table = instance_table(scores, dataset)
+    by_set = evaluations(table, dataset)
     n = by_set["full"].n
     record = Record(
         predictor=PredictorEntry(
@@ -271,6 +245,7 @@ def run(cfg: RunConfig, dataset: Dataset | None = None) -> RunOutcome:
             checkpoint_sha256=checkpoint.sha256 if checkpoint else None,
             inputs=tuple(sorted(predictor.inputs)),
             modes=scores.modes,
+            requires=tuple(sorted(requirements(predictor))) or None,
         ),
         dataset=DatasetEntry(dataset.name, dataset.fingerprint, "test",
                              horizons_s=tuple(dataset.horizons_s), rate_hz=dataset.rate_hz),
@@ -289,7 +264,7 @@ def run(cfg: RunConfig, dataset: Dataset | None = None) -> RunOutcome:
     )
     path = record_path(cfg.results_dir or paths.results_dir(), dataset.name, plugin.name,
                        cfg.seed if checkpoint else 0)
-    return RunOutcome(write_record(path, record, instances), path, checkpoint)
+    return RunOutcome(write_record(path, record, table), path, checkpoint)
 
 
 # --- several predictors and seeds --------------------------------------------------------

@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
-from benchmark.results import SCHEMA_VERSION, Record
+from pathlib import Path
+
+import numpy as np
+
+from benchmark.compare import RunGroup
+from benchmark.metrics import METRICS
+from benchmark.results import SCHEMA_VERSION, InstanceTable, Record
 
 
 def make_record(
@@ -62,3 +68,40 @@ def calibration_block(ece: float | None, count: list[int], confidence: list[floa
 def typed(record: dict) -> Record:
     """The typed record of a hand-made JSON record."""
     return Record.from_json(record, source="test record")
+
+
+def table_of(record: Record, *, pedestrian_every: int = 2) -> InstanceTable:
+    """Per-instance values that give exactly ``record``'s numbers: every instance of a set
+    contributes the set's value (its square for the RMS metrics), NaN where the value is
+    null; full holds instances 0..n-1, and every
+    ``pedestrian_every`` consecutive instances are one pedestrian. Every set but full gets
+    instances of its own after full's, since its values differ from full's."""
+    full_n = record.full.n
+    extra = sum(e.n for s, e in record.evaluations.items() if s != "full")
+    total = full_n + extra
+    values: dict[str, dict[str, np.ndarray]] = {}
+    sets: dict[str, np.ndarray | None] = {}
+    start = full_n
+    for subset, evaluation in record.evaluations.items():
+        sets[subset] = np.arange(full_n) if subset == "full" else \
+            np.arange(start, start + evaluation.n)
+        start += 0 if subset == "full" else evaluation.n
+    rows_of = sets
+    for subset, evaluation in record.evaluations.items():
+        for metric, by_h in evaluation.metrics.items():
+            rms = METRICS[metric].aggregate == "rms"
+            for horizon, estimate in by_h.items():
+                column = values.setdefault(metric, {}).setdefault(horizon, np.full(total, np.nan))
+                v = np.nan if estimate.value is None else estimate.value
+                column[rows_of[subset]] = v * v if rms else v
+    ids = np.arange(total, dtype=np.int64)
+    return InstanceTable(ids, ids // pedestrian_every, values, sets)
+
+
+def groups_of(records: list) -> dict[str, list[RunGroup]]:
+    """Run groups of one seed each, with :func:`table_of`'s values, by dataset."""
+    out: dict[str, list[RunGroup]] = {}
+    for path, record in records:
+        out.setdefault(record.dataset.name, []).append(
+            RunGroup(record.predictor.name, (0,), (record,), (table_of(record),), (Path(path),)))
+    return out

@@ -46,8 +46,10 @@ def test_run_compare_and_leaderboard(capsys, dataset, tmp_path):
                          "--horizon", "3.0", "--json")
     assert code == 0
     payload = json.loads(out)
-    assert set(payload) == {"difference", "ci95", "n"} and payload["n"] == 200
-    assert payload["ci95"][0] <= payload["difference"] <= payload["ci95"][1]
+    assert [(c["subset"], c["metric"], c["horizon"]) for c in payload] == [
+        ("full", "RMS", "3.0"), ("motion_changes", "RMS", "3.0")]
+    assert payload[0]["n"] == payload[0]["pedestrians"] == 200  # a walk per pedestrian
+    assert all(c["ci95"][0] <= c["difference"] <= c["ci95"][1] for c in payload)
     out_dir = tmp_path / "board"
     args = ["leaderboard", "--results", results, "--out", str(out_dir), "--no-figures"]
     assert _main(capsys, *args)[0] == 0

@@ -586,6 +586,11 @@ class Split:
     def track_ids(self) -> NDArrayI64:
         return self._array("track_id")
 
+    @cached_property
+    def pedestrian_ids(self) -> NDArrayI64:
+        """(N,) the person each instance follows (:meth:`Dataset.pedestrian_of_tracks`)."""
+        return self.dataset.pedestrian_of_tracks(self.track_ids)
+
     def __len__(self) -> int:
         return len(self.instance_ids)
 
@@ -980,6 +985,35 @@ class Dataset:
         if "track_id" not in table.columns:
             raise DatasetError(f"{path}: the table has no 'track_id' column; rebuild the dataset")
         return table
+
+    def pedestrian_of_tracks(self, track_ids: NDArrayI64) -> NDArrayI64:
+        """The pedestrian of each track: one id per annotated person, shared by all of that
+        person's tracks (one per camera run). A person is the tracks table's
+        ``instance_token`` (nuScenes and the synthetic world) or its ``file`` and ``ped_id``
+        (ETH/UCY); a dataset whose tracks name no person counts each track as one. Ids
+        number the persons in sorted order, so one dataset always gives the same ids."""
+        codes = self._pedestrian_codes
+        rows = np.searchsorted(codes[0], track_ids)
+        if len(track_ids) and (rows.max() >= len(codes[0])
+                               or not np.array_equal(codes[0][rows], track_ids)):
+            raise DatasetError(f"{self.path}: an instance names a track that tracks.parquet "
+                               "does not hold; rebuild the dataset")
+        return codes[1][rows]
+
+    @cached_property
+    def _pedestrian_codes(self) -> tuple[NDArrayI64, NDArrayI64]:
+        """(sorted track ids, the pedestrian id of each)."""
+        tracks = self.table("tracks")
+        if "instance_token" in tracks.columns:
+            keys = tracks["instance_token"].astype(str)
+        elif {"file", "ped_id"} <= set(tracks.columns):
+            keys = tracks["file"].astype(str) + "\0" + tracks["ped_id"].astype(str)
+        else:
+            keys = tracks["track_id"].astype(str)
+        _, person = np.unique(keys.to_numpy(dtype=str), return_inverse=True)
+        track = tracks["track_id"].to_numpy(np.int64)
+        order = np.argsort(track, kind="stable")
+        return track[order], person.astype(np.int64)[order]
 
     def skipped_images(self) -> list[tuple[str, str]]:
         """(file, reason) of every source image the build skipped (empty when none was)."""

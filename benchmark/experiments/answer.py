@@ -2,29 +2,25 @@
 as Markdown and LaTeX, and one figure.
 
 Every number is a paired difference *P − dipa* from :func:`benchmark.compare.compare` over
-the variant's stored per-instance values (paired bootstrap, 2000 resamples, 95 %
-interval), on ``initiation`` and ``motion_changes``, for predRMS and NLL at each horizon;
-negative = P better. Rows: evaluation set, anchor, smoothing level; beside them the leak the
-variant's anchor shows a model (median and 90th percentile, seconds;
-:mod:`benchmark.experiments.leakage`).
+the variant's stored per-instance values (two-level paired bootstrap over the seeds and the
+pedestrians, 2000 resamples, 95 % interval), on ``initiation`` and ``motion_changes``, for
+predRMS and NLL at each horizon; negative = P better. Rows: evaluation set, anchor,
+smoothing level; beside them the leak the variant's anchor shows a model (median and 90th
+percentile, seconds; :mod:`benchmark.experiments.leakage`).
 
-With several training seeds, a cell is the mean of the seeds' differences, the bootstrap
-interval of seed 0, and the range (min…max) of the seeds' differences, so a reader sees
-which of the two spreads is wider.
+With several training seeds, a cell is the mean of the seeds' differences, the interval
+over seeds and pedestrians, and the range (min…max) of the seeds' differences.
 """
 
 from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from benchmark import compare
-from benchmark.errors import ResultError
 from benchmark.experiments.leakage import TRAJECTORY_OF_ANCHOR
 from benchmark.experiments.plan import BASELINE, LeakPlan, Variant
 from benchmark.fileio import write_json_atomic, write_text_atomic
@@ -67,29 +63,39 @@ def _horizons(plan: LeakPlan) -> tuple[str, ...]:
     return tuple(horizon_key(h) for h in dataset.horizons_s)
 
 
+def _group(plan: LeakPlan, variant: Variant, predictor: str) -> compare.RunGroup:
+    """Every seed's record of ``predictor`` on ``variant`` as one run group (the experiment
+    keeps each seed's records in a folder of its own)."""
+    parts = [compare.load_group(plan.results_dir(seed), variant.name, predictor)
+             for seed in range(plan.seeds)]
+    if not parts[0].trains:  # one record stands for every seed
+        return parts[0]
+    return compare.RunGroup(predictor, *(tuple(x for part in parts for x in getattr(part, f))
+                                         for f in ("seeds", "records", "tables", "paths")))
+
+
 def _differences(plan: LeakPlan, variant: Variant, predictor: str, subset: str
                  ) -> dict[tuple[str, str], Cell | None] | None:
     """Cells of one row; None when the variant's dataset has no such evaluation set."""
-    per_seed: list[list[compare.Difference]] = []
-    for seed in range(plan.seeds):
-        results = plan.results_dir(seed)
-        try:
-            a = compare.load_side(results, variant.name, predictor, subset)
-            b = compare.load_side(results, variant.name, BASELINE, subset)
-        except ResultError as exc:
-            if "has no evaluation set" in str(exc):
-                return None
-            if "is empty" in str(exc):
-                return {}
-            raise
-        # All shared metrics, then ours: a unimodal side has RMS for predRMS and no NLL.
-        per_seed.append([d for d in compare.compare(a, b) if d.metric in METRIC_NAMES])
+    a, b = _group(plan, variant, predictor), _group(plan, variant, BASELINE)
+    if subset not in a.sets or subset not in b.sets:
+        return None
+    if not a.record.evaluations[subset].n:
+        return {}
+    # All shared metrics, then ours: a unimodal side has RMS for predRMS and no NLL.
+    found = [d for d in compare.compare(a, b, subsets=[subset]) if d.metric in METRIC_NAMES]
     cells: dict[tuple[str, str], Cell | None] = {}
-    for k, first in enumerate(per_seed[0]):
-        values = [seed[k].difference for seed in per_seed]
-        spread = (min(values), max(values)) if len(values) > 1 else None
-        cells[(first.metric, first.horizon)] = Cell(float(np.mean(values)), first.ci95,
-                                                    spread, first.n)
+    for d in found:
+        spread = None
+        if len(a.seeds) > 1 and len(a.seeds) == len(b.seeds):
+            per_seed = [compare.group_value(replace(a, records=(ra,), tables=(ta,)), subset,
+                                            d.metric_a, d.horizon)
+                        - compare.group_value(replace(b, records=(rb,), tables=(tb,)), subset,
+                                              d.metric_b, d.horizon)
+                        for ra, ta, rb, tb in zip(a.records, a.tables, b.records, b.tables,
+                                                  strict=True)]
+            spread = (min(per_seed), max(per_seed))
+        cells[(d.metric, d.horizon)] = Cell(d.difference, d.ci95, spread, d.n)
     return cells
 
 

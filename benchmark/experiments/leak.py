@@ -129,9 +129,11 @@ def run_variant(task: VariantTask) -> dict[str, Any]:
     for seed, results in zip(range(task.seeds), task.results, strict=True):
         for name in task.predictors:
             # The training budget applies to the predictors that learn (cv and da do not).
-            options = task.training if is_trainable(registry.create(name)[1]) else {}
+            trains = is_trainable(registry.create(name)[1])
+            options = task.training if trains else {}
             config = registry.predictor_config(registry.create(name, options)[1])
-            if _finished(record_path(results, dataset.name, name), dataset, config, seed):
+            path = record_path(results, dataset.name, name, seed if trains else 0)
+            if _finished(path, dataset, config, seed if trains else 0):
                 continue
             cfg = runner.RunConfig(predictor=name, dataset=dataset.path, results_dir=results,
                                    config=options, seed=seed, progress=False)

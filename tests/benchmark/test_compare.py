@@ -1,34 +1,53 @@
-"""Paired comparisons from stored per-instance values."""
+"""Paired comparisons of run groups from stored per-instance values: seeds, pedestrians,
+Holm-adjusted verdicts, and records that do not form a group or were edited."""
 
 from __future__ import annotations
+
+import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from benchmark import compare
+from benchmark import bootstrap, compare, estimates
 from benchmark.errors import ResultError
-from benchmark.results import InstanceValues, record_path, write_record
+from benchmark.results import InstanceTable, PredictorEntry, record_path, write_record
 from tests.records import make_record, typed
 
-N = 50
+N = 60
+HORIZONS = ("1.0", "2.0", "3.0")
 
 
 def _store(tmp_path, name, values, *, unimodal, fingerprint="f" * 64, ids=None,
-           extra: dict[str, slice] | None = None):
-    """A record with per-instance ``values`` on Full, the first 10 on Motion changes, and
-    ``extra`` further sets: name -> the slice of the instances they hold."""
+           extra: dict[str, slice] | None = None, seed=0, pedestrians=None, config=None,
+           requires=None):
+    """A record whose numbers are what its per-instance ``values`` give: Full holds every
+    instance, Motion changes the first 10, ``extra`` further sets (name -> slice); every
+    instance is its own pedestrian unless ``pedestrians`` says otherwise."""
     ids = np.arange(N, dtype=np.int64) if ids is None else ids
     names = ("RMS", "ADE", "FDE") if unimodal else ("predRMS", "minADE", "minFDE", "expRMS")
-    extra = extra or {}
-    extra_sets = {s: (len(ids[rows]), {m: [1.0 if len(ids[rows]) else None] * 3 for m in names})
-                  for s, rows in extra.items()}
-    record = make_record(name, {m: [1.0, 1.0, 1.0] for m in names}, fingerprint=fingerprint,
-                         extra_sets=extra_sets)
-    sets = {"full": slice(None), "motion_changes": slice(0, 10), **extra}
-    write_record(record_path(tmp_path, "synthetic", name), typed(record),
-                 {s: InstanceValues(ids[rows], {m: {h: values[rows] for h in ("1.0", "2.0", "3.0")}
-                                                for m in names})
-                  for s, rows in sets.items()})
+    sets = {"full": None, "motion_changes": np.arange(10),
+            **{s: np.arange(N)[rows] for s, rows in (extra or {}).items()}}
+    people = ids if pedestrians is None else pedestrians
+    table = InstanceTable(ids, np.asarray(people, np.int64),
+                          {m: {h: np.asarray(values, np.float32) for h in HORIZONS}
+                           for m in names}, sets)
+    record = typed(make_record(name, {m: [1.0, 1.0, 1.0] for m in names},
+                               fingerprint=fingerprint,
+                               extra_sets={s: (1, {m: [1.0] * 3 for m in names})
+                                           for s in extra or {}}))
+    entry = replace(record.predictor, config=config or {}, requires=requires,
+                    checkpoint_sha256=None if unimodal and seed == 0 and not requires
+                    else "c" * 64)
+    record = replace(record, predictor=entry, seed=seed, evaluations={
+        s: estimates.evaluation(table.of_set(s), "3.0") for s in sets})
+    path = record_path(tmp_path, "synthetic", name, seed)
+    write_record(path, record, table)
+    return path
+
+
+def _groups(tmp_path, *names):
+    return [compare.load_group(tmp_path, "synthetic", n) for n in names]
 
 
 def test_unimodal_stand_ins_and_the_note(tmp_path):
@@ -36,9 +55,8 @@ def test_unimodal_stand_ins_and_the_note(tmp_path):
     base = rng.random(N)
     _store(tmp_path, "cv", base + 0.5, unimodal=True)
     _store(tmp_path, "dipa", base, unimodal=False)
-    a = compare.load_side(tmp_path, "synthetic", "dipa", "full")
-    b = compare.load_side(tmp_path, "synthetic", "cv", "full")
-    diffs = compare.compare(a, b)
+    a, b = _groups(tmp_path, "dipa", "cv")
+    diffs = compare.compare(a, b, subsets=["full"])
     assert {d.metric for d in diffs} == {"predRMS", "minADE", "minFDE", "expRMS"}
     ade = next(d for d in diffs if d.metric == "minADE" and d.horizon == "3.0")
     assert (ade.metric_a, ade.metric_b) == ("minADE", "ADE")
@@ -50,23 +68,23 @@ def test_unimodal_stand_ins_and_the_note(tmp_path):
 def test_only_common_instances_are_paired(tmp_path):
     _store(tmp_path, "a", np.ones(N), unimodal=True)
     _store(tmp_path, "b", np.zeros(N), unimodal=True, ids=np.arange(N, dtype=np.int64) + 40)
-    a, b = (compare.load_side(tmp_path, "synthetic", p, "full") for p in "ab")
-    assert {d.n for d in compare.compare(a, b)} == {10}
+    a, b = _groups(tmp_path, "a", "b")
+    assert {d.n for d in compare.compare(a, b, subsets=["full"])} == {20}
 
 
 def test_records_of_different_dataset_builds_are_not_compared(tmp_path):
     _store(tmp_path, "a", np.ones(N), unimodal=True)
     _store(tmp_path, "b", np.ones(N), unimodal=True, fingerprint="0" * 64)
-    a, b = (compare.load_side(tmp_path, "synthetic", p, "full") for p in "ab")
+    a, b = _groups(tmp_path, "a", "b")
     with pytest.raises(ResultError, match="different builds"):
         compare.compare(a, b)
 
 
 def test_missing_record_and_unknown_metric_are_clear(tmp_path):
     with pytest.raises(ResultError, match="pedbench run --predictor nope"):
-        compare.load_side(tmp_path, "synthetic", "nope", "full")
+        compare.load_group(tmp_path, "synthetic", "nope")
     _store(tmp_path, "a", np.ones(N), unimodal=True)
-    a = compare.load_side(tmp_path, "synthetic", "a", "full")
+    (a,) = _groups(tmp_path, "a")
     with pytest.raises(ResultError, match="unknown metric 'minAD'"):
         compare.compare(a, a, metric_names=["minAD"])
     with pytest.raises(ResultError, match="no NLL"):
@@ -77,71 +95,160 @@ def test_a_further_set_is_compared_on_its_own_instances(tmp_path):
     values = np.arange(N, dtype=float)
     _store(tmp_path, "a", values + 1.0, unimodal=True, extra={"initiation": slice(20, 30)})
     _store(tmp_path, "b", values, unimodal=True, extra={"initiation": slice(20, 30)})
-    a, b = (compare.load_side(tmp_path, "synthetic", p, "initiation") for p in "ab")
-    diffs = compare.compare(a, b, metric_names=["ADE"], horizons=[3.0])
+    a, b = _groups(tmp_path, "a", "b")
+    diffs = compare.compare(a, b, subsets=["initiation"], metric_names=["ADE"],
+                            horizons=[3.0])
     assert [(d.n, d.value_b, d.difference) for d in diffs] == [(10, pytest.approx(24.5),
                                                                 pytest.approx(1.0))]
 
 
-def test_an_unknown_set_lists_the_sets_the_record_has(tmp_path):
-    _store(tmp_path, "a", np.ones(N), unimodal=True, extra={"initiation": slice(0, 5)})
+def test_an_unknown_or_empty_set_is_one_sentence(tmp_path):
+    _store(tmp_path, "a", np.ones(N), unimodal=True, extra={"initiation": slice(0, 5),
+                                                            "late_start": slice(0, 0)})
     _store(tmp_path, "b", np.ones(N), unimodal=True)
+    a, b = _groups(tmp_path, "a", "b")
     with pytest.raises(ResultError, match="did you mean 'initiation'.*full, motion_changes, "
-                                          "initiation$"):
-        compare.load_side(tmp_path, "synthetic", "a", "initiaton")
+                                          "initiation, late_start$"):
+        compare.compare(a, a, subsets=["initiaton"])
     with pytest.raises(ResultError, match="'b'.*no evaluation set 'initiation'; it has full, "
                                           "motion_changes$"):
-        compare.load_side(tmp_path, "synthetic", "b", "initiation")
+        compare.compare(a, b, subsets=["initiation"])
+    with pytest.raises(ResultError, match="'late_start' of dataset 'synthetic' is empty"):
+        compare.compare(a, a, subsets=["late_start"])
+    assert {d.subset for d in compare.compare(a, a)} == {"full", "motion_changes",
+                                                         "initiation"}
 
 
-def test_an_empty_set_is_said_to_be_empty(tmp_path):
-    _store(tmp_path, "a", np.ones(N), unimodal=True, extra={"late_start": slice(0, 0)})
-    with pytest.raises(ResultError, match=r"^evaluation set 'late_start' of dataset "
-                                          r"'synthetic' is empty \(n = 0\)"):
-        compare.load_side(tmp_path, "synthetic", "a", "late_start")
-
-
-@pytest.mark.parametrize(("n", "shift", "verdict"), [
-    (50, -0.5, "a better (n = 50)"),
-    (50, 0.5, "b better (n = 50)"),
-    (50, 0.0, "no clear difference (n = 50)"),
-    (compare.MIN_PAIRED_INSTANCES, -0.5, "a better (n = 30)"),
-    (compare.MIN_PAIRED_INSTANCES - 1, -0.5, "no verdict: n = 29 < 30"),
-    (5, -0.5, "no verdict: n = 5 < 30"),
+@pytest.mark.parametrize(("people", "shift", "outcome"), [
+    (N, -0.5, "a"),
+    (N, 0.5, "b"),
+    (N, 0.0, "none"),
+    (bootstrap.MIN_PEDESTRIANS, -0.5, "a"),
+    (bootstrap.MIN_PEDESTRIANS - 1, -0.5, "no verdict"),
 ])
-def test_every_verdict_states_n_and_none_is_given_below_the_minimum(tmp_path, n, shift,
-                                                                    verdict):
+def test_verdicts_need_twenty_pedestrians(tmp_path, people, shift, outcome):
     rng = np.random.default_rng(1)
     base = rng.random(N) + 1.0
-    noise = rng.normal(0.0, 0.3, N) if shift == 0.0 else np.zeros(N)
-    ids = np.arange(N, dtype=np.int64)
-    _store(tmp_path, "a", base + shift + noise, unimodal=True)
-    _store(tmp_path, "b", base, unimodal=True, ids=np.where(ids < n, ids, ids + 1000))
-    a, b = (compare.load_side(tmp_path, "synthetic", p, "full") for p in "ab")
-    differences = compare.compare(a, b, metric_names=["ADE"], horizons=[3.0])
-    assert [d.verdict("a", "b") for d in differences] == [verdict]
+    noise = rng.normal(0.0, 0.3, N) if shift == 0.0 else rng.normal(0.0, 0.01, N)
+    pedestrians = np.arange(N) % people
+    _store(tmp_path, "a", base + shift + noise, unimodal=True, pedestrians=pedestrians)
+    _store(tmp_path, "b", base, unimodal=True, pedestrians=pedestrians)
+    a, b = _groups(tmp_path, "a", "b")
+    (d,) = compare.compare(a, b, subsets=["full"], metric_names=["ADE"], horizons=[3.0])
+    assert d.outcome == outcome and d.pedestrians == people
 
 
-def test_the_command_line_gives_no_verdict_from_a_handful_of_instances(tmp_path, capsys):
+def test_resampling_pedestrians_widens_the_interval_of_correlated_windows(tmp_path):
+    """Six windows of one pedestrian share its error: resampled by pedestrian the interval
+    is about sqrt(6) times as wide as the one over independent instances."""
+    rng = np.random.default_rng(2)
+    person = np.repeat(rng.normal(0.0, 1.0, N // 6), 6)
+    pedestrians = np.repeat(np.arange(N // 6), 6)
+    _store(tmp_path, "a", np.abs(1.0 + person + rng.normal(0, 0.05, N)), unimodal=True,
+           pedestrians=pedestrians)
+    _store(tmp_path, "b", np.ones(N), unimodal=True, pedestrians=pedestrians)
+    a, b = _groups(tmp_path, "a", "b")
+    cells = {"metric_names": ["ADE"], "horizons": [3.0], "subsets": ["full"]}
+    (by_person,) = compare.compare(a, b, **cells)
+    (by_instance,) = compare.compare(a, b, resample="instances", **cells)
+    width = [d.ci95[1] - d.ci95[0] for d in (by_person, by_instance)]
+    assert 1.8 < width[0] / width[1] < 3.5
+    assert by_person.pedestrians == 10 and by_instance.pedestrians == 10
+
+
+def test_seeds_form_a_run_group_and_paired_seeds_cancel_a_shared_offset(tmp_path):
+    """Seed k of a predictor that requires another is drawn together with seed k of it, so
+    an offset both share at each seed cancels; without the declaration it widens."""
+    rng = np.random.default_rng(3)
+    base = rng.random(N)
+    for seed, offset in enumerate((0.0, 1.0, 2.0)):
+        _store(tmp_path, "dipa", base + offset, unimodal=False, seed=seed)
+        _store(tmp_path, "app_net", base + offset - 0.1, unimodal=False, seed=seed,
+               requires=("dipa",))
+        _store(tmp_path, "other", base + offset - 0.1, unimodal=False, seed=seed)
+    dipa, app_net, other = _groups(tmp_path, "dipa", "app_net", "other")
+    assert dipa.seeds == (0, 1, 2)
+    cells = {"metric_names": ["minADE"], "horizons": [3.0], "subsets": ["full"]}
+    (paired,) = compare.compare(app_net, dipa, **cells)
+    (unpaired,) = compare.compare(other, dipa, **cells)
+    assert paired.seeds == (3, 3) and paired.difference == pytest.approx(-0.1, abs=1e-6)
+    assert paired.ci95[1] - paired.ci95[0] < 0.01 < unpaired.ci95[1] - unpaired.ci95[0]
+    assert compare.seed_note(app_net, dipa) is None
+
+
+def test_a_corrupt_seed_or_seeds_of_two_settings_are_named(tmp_path):
+    base = np.random.default_rng(4).random(N)
+    for seed in (0, 1):
+        _store(tmp_path, "dipa", base, unimodal=False, seed=seed)
+    path = _store(tmp_path, "dipa", base, unimodal=False, seed=2, config={"epochs": 3})
+    with pytest.raises(ResultError, match="seed 2 of 'dipa' has another config than seed 0"):
+        compare.load_group(tmp_path, "synthetic", "dipa")
+    path.write_text("{")
+    with pytest.raises(ResultError, match=r"seed 2 of 'dipa': .*dipa@seed-2.json: not valid"):
+        compare.load_group(tmp_path, "synthetic", "dipa")
+
+
+def test_a_record_edited_by_hand_is_refused_naming_field_and_values(tmp_path):
+    """Every number a reader publishes is recomputed: a summary that is not what the
+    per-instance values give is refused, naming the record, the field and both values."""
+    path = _store(tmp_path, "cv", np.full(N, 0.5), unimodal=True)
+    data = json.loads(path.read_text())
+    data["evaluations"]["full"]["metrics"]["ADE"]["3.0"] = 0.01
+    path.write_text(json.dumps(data))
+    with pytest.raises(ResultError, match=r"cv.json: evaluations.full.metrics.ADE.3.0 is 0.01, "
+                                          r"but its per-instance values give 0.5"):
+        compare.load_group(tmp_path, "synthetic", "cv")
+
+
+def test_holm_adjusts_over_every_cell_printed(tmp_path):
+    rng = np.random.default_rng(5)
+    base = rng.random(N)
+    _store(tmp_path, "a", base - 0.02 + rng.normal(0, 0.05, N), unimodal=True)
+    _store(tmp_path, "b", base, unimodal=True)
+    a, b = _groups(tmp_path, "a", "b")
+    diffs = compare.compare(a, b)
+    p = np.array([d.p for d in diffs])
+    np.testing.assert_allclose([d.p_holm for d in diffs], bootstrap.holm(p))
+    assert all(d.p_holm >= d.p for d in diffs)
+
+
+def test_the_command_line_states_seeds_pedestrians_and_holm(tmp_path, capsys):
     from benchmark.cli import main
 
-    _store(tmp_path, "cv", np.ones(N), unimodal=True)
-    _store(tmp_path, "da", np.full(N, 2.0), unimodal=True)
+    pedestrians = np.arange(N) % 12  # 12 pedestrians: no verdict anywhere
+    _store(tmp_path, "cv", np.ones(N), unimodal=True, pedestrians=pedestrians)
+    _store(tmp_path, "da", np.full(N, 2.0), unimodal=True, pedestrians=pedestrians)
     assert main(["--no-progress", "compare", "--predictor", "cv", "--predictor", "da",
-                 "--results", str(tmp_path), "--subset", "motion_changes"]) == 0
+                 "--results", str(tmp_path), "--subset", "full"]) == 0
     out = capsys.readouterr().out
-    assert "paired bootstrap over 10 common test instances" in out
-    assert " better" not in out and out.count("no verdict: n = 10 < 30") == 9  # 3 metrics x 3 s
-    assert "note: no verdict from 10 paired instances; a verdict needs at least 30" in out
+    assert "cv (1 seed) vs da (1 seed)" in out and "Holm-adjusted over the 9 cells" in out
+    assert " better" not in out and out.count("no verdict: 12 pedestrians < 20") == 9
     assert main(["--no-progress", "compare", "--predictor", "cv", "--predictor", "da",
-                 "--results", str(tmp_path)]) == 0
-    assert capsys.readouterr().out.count("cv better (n = 50)") == 9
+                 "--results", str(tmp_path), "--json", "--metric", "ADE",
+                 "--horizon", "3.0"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert [(c["subset"], c["n"], c["pedestrians"], c["seeds"]) for c in payload] == [
+        ("full", N, 12, [1, 1]), ("motion_changes", 10, 10, [1, 1])]
 
 
-def test_the_minimum_is_stated_in_the_help(capsys):
+def test_a_new_record_is_compared_with_a_baseline_folder(tmp_path, capsys):
     from benchmark.cli import main
 
-    with pytest.raises(SystemExit):
-        main(["compare", "--help"])
-    assert f"with fewer than {compare.MIN_PAIRED_INSTANCES} there is no verdict" in \
-        " ".join(capsys.readouterr().out.split())
+    mine, board = tmp_path / "mine", tmp_path / "board"
+    _store(mine, "mine", np.full(N, 0.5), unimodal=True)
+    _store(board, "cv", np.ones(N), unimodal=True)
+    args = ["--no-progress", "compare", "--predictor", "mine", "--predictor", "cv",
+            "--results", str(mine), "--baseline", str(board), "--subset", "full"]
+    assert main(args) == 0
+    assert capsys.readouterr().out.count("mine better") == 9  # 3 metrics x 3 horizons
+    _store(board, "cv", np.ones(N), unimodal=True, fingerprint="0" * 64)
+    assert main(args) == 1
+    err = capsys.readouterr().err
+    assert "your 'mine' was scored on a build of 'synthetic' with fingerprint ffffffffffff, " \
+           "the baseline's 'cv' on one with fingerprint 000000000000" in err
+
+
+def test_predictor_entries_carry_their_requirements():
+    entry = PredictorEntry("app_net", "pedbench", "0.1.0", {}, "c" * 64, ("positions",), 5,
+                           ("dipa",))
+    assert PredictorEntry.from_json(entry.to_json()) == entry

@@ -10,13 +10,20 @@ import os
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from benchmark import leaderboard
 from benchmark.errors import ResultError
-from tests.records import calibration_block, make_record, typed
+from tests.records import calibration_block, groups_of, make_record, typed
 
 GOLDEN = Path(__file__).resolve().parents[1] / "golden"
+
+
+def render(records: list, **kwargs) -> tuple[str, str]:
+    """The leaderboard of hand-made records, each a run group of one seed whose per-instance
+    values give exactly its numbers (:func:`tests.records.table_of`)."""
+    return leaderboard.render(groups_of(records), **kwargs)
 
 
 def paper_like_records() -> list:
@@ -100,19 +107,19 @@ def _check_golden(name: str, text: str) -> None:
 
 
 def test_markdown_and_latex_match_golden_files():
-    md, tex, _ = leaderboard.render(paper_like_records() + eth_ucy_records())
+    md, tex = render(paper_like_records() + eth_ucy_records())
     _check_golden("LEADERBOARD.md", md)
     _check_golden("leaderboard.tex", tex)
 
 
 def test_three_evaluation_sets_and_calibration_match_golden_files():
-    md, tex, _ = leaderboard.render(three_set_records())
+    md, tex = render(three_set_records())
     _check_golden("LEADERBOARD-three-sets.md", md)
     _check_golden("leaderboard-three-sets.tex", tex)
 
 
 def test_columns_follow_the_sets_and_ece_fills_the_last_horizon():
-    table = leaderboard.dataset_table(three_set_records())
+    table = leaderboard.dataset_table(groups_of(three_set_records())["synthetic"])
     assert table.sets == ("full", "motion_changes", "initiation")
     assert table.counts == {"full": 100, "motion_changes": 20, "initiation": 113}
     ece = table.blocks[-1]
@@ -121,9 +128,10 @@ def test_columns_follow_the_sets_and_ece_fills_the_last_horizon():
     app_pose, dipa = (dict(zip(table.columns, r.values, strict=True)) for r in ece.rows)
     assert app_pose[("full", "3.0")] == 0.0449 and app_pose[("full", "1.0")] is None
     assert dipa[("initiation", "3.0")] is None
-    assert [r.best[2] for r in ece.rows] == [True, False]  # lower is better
+    # Records without per-instance mode weights give no ECE verdict, so nothing is bold.
+    assert [r.best[2] for r in ece.rows] == [False, False]
     md = leaderboard.markdown([table])
-    assert "| ECE | app_pose |  |  | **0.045** |" in md
+    assert "| ECE | app_pose |  |  | 0.045 |" in md
     assert "ECE = Σ_b (n_b / N) |acc_b − conf_b|" in md
 
 
@@ -132,10 +140,10 @@ def test_an_empty_set_shows_dashes_and_n_zero():
         name, {"RMS": [0.2, 0.5, 0.8], "ADE": [0.1, 0.2, 0.3], "FDE": [0.2, 0.4, 0.6]},
         extra_sets={"late_start": (0, {m: [None] * 3 for m in ("RMS", "ADE", "FDE")})})))
         for name in ("cv", "da")]
-    md, tex, _ = leaderboard.render(records)
+    md, tex = render(records)
     assert "Late start: n = 0" in md and "Late start 3 s" in md
-    assert ("| RMS | cv | **0.20** | **0.50** | **0.80** | **0.40** | **1.00** | **1.60** "
-            "| — | — | — |") in md
+    # Equal values: no verdict, so nothing is bold.
+    assert "| RMS | cv | 0.20 | 0.50 | 0.80 | 0.40 | 1.00 | 1.60 | — | — | — |" in md
     assert "{Late start (n = 0)}" in tex and "& -- & -- & --" in tex
     assert "ECE" not in md  # no multimodal predictor, no calibration block or note
 
@@ -150,24 +158,43 @@ def test_set_titles(name, title):
 
 def test_output_does_not_depend_on_record_order():
     records = paper_like_records() + eth_ucy_records()
-    first = leaderboard.render(records)[:2]
-    assert leaderboard.render(list(reversed(records)))[:2] == first
+    first = render(records)[:2]
+    assert render(list(reversed(records)))[:2] == first
 
 
-def test_blocks_follow_table_one_and_mark_ties_bold():
-    table = leaderboard.dataset_table(paper_like_records())
+def test_blocks_follow_table_one_and_bold_only_what_a_verdict_supports():
+    table = leaderboard.dataset_table(groups_of(paper_like_records())["synthetic"])
     assert [b.metric for b in table.blocks] == ["RMS", "predRMS", "minADE", "minFDE", "expRMS",
                                                 "NLL"]
     pred = next(b for b in table.blocks if b.metric == "predRMS")
-    # 0.181 and 0.179 both print as 0.18: both are best at Full 1 s
-    assert [(r.predictor, r.best[0]) for r in pred.rows] == [
-        ("app_net", True), ("app_pose", False), ("dipa", True)]
+    # app_net's 0.179 beats dipa's 0.181 and app_pose's 0.19 on every pedestrian: bold. On
+    # Motion changes (10 pedestrians) no verdict is given, so nothing there is bold.
+    assert [(r.predictor, r.best[0], r.best[3]) for r in pred.rows] == [
+        ("app_net", True, False), ("app_pose", False, False), ("dipa", False, False)]
+    minade = next(b for b in table.blocks if b.metric == "minADE")
+    # dipa and app_net tie at 0.08 at 2 s: no verdict between them, no bold
+    assert [r.best[1] for r in minade.rows] == [False, False, False]
     nll = next(b for b in table.blocks if b.metric == "NLL")
-    assert [r.values[2] for r in nll.rows] == [0.64, None, 0.58]  # app_net, app_pose, dipa
+    assert [r.values[2] for r in nll.rows] == pytest.approx([0.64, None, 0.58])
+
+
+def test_a_best_value_that_does_not_beat_the_others_significantly_is_not_bold():
+    """Two predictors whose per-instance values differ only by noise: the lower mean is not
+    bold, because the paired verdict finds no difference."""
+    rng = np.random.default_rng(0)
+    (cv,) = groups_of(paper_like_records()[:1])["synthetic"]
+    noisy = []
+    for name, shift in (("a", 0.0), ("b", 0.001)):
+        table = cv.tables[0]
+        values = {m: {h: np.abs(v + shift + rng.normal(0, 0.2, v.shape)) for h, v in by_h.items()}
+                  for m, by_h in table.values.items()}
+        noisy.append(replace(cv, name=name, tables=(replace(table, values=values),)))
+    rms = leaderboard.dataset_table(noisy).blocks[0]
+    assert not any(any(r.best) for r in rms.rows)
 
 
 def test_eth_ucy_table_averages_only_complete_predictors():
-    table = leaderboard.eth_ucy_table(leaderboard.group_records(eth_ucy_records()))
+    table = leaderboard.eth_ucy_table(groups_of(eth_ucy_records()))
     assert table.horizon == "4.8"
     rows = {(row.predictor, row.forecast): row for row in table.rows}
     assert list(rows) == [("cv", "single"), ("dipa", "most probable"), ("dipa", "best of 5")]
@@ -189,7 +216,7 @@ def test_eth_ucy_records_without_most_probable_metrics_show_dashes():
                 block["metrics"].pop(name, None)
                 block["ci95"].pop(name, None)
         old.append((path, typed(data)))
-    table = leaderboard.eth_ucy_table(leaderboard.group_records(old))
+    table = leaderboard.eth_ucy_table(groups_of(old))
     row = next(r for r in table.rows if r.forecast == "most probable")
     assert row.cells[0] == (None, None)
 
@@ -215,7 +242,7 @@ def test_published_eth_ucy_rows_are_consistent_and_sourced():
 
 
 def test_eth_ucy_table_prints_published_rows_with_their_source():
-    md, tex, _ = leaderboard.render(eth_ucy_records())
+    md, tex = render(eth_ucy_records())
     assert "| SGAN-1V-1 | most likely | 1 | 1.13 / 2.21 |" in md
     assert "| Trajectron++ | most likely | 1 | 0.71 / 1.66 | 0.22 / 0.46 | — / — |" in md
     assert "arXiv:1803.10892" in md and "not checked in the paper text" in md
@@ -225,9 +252,9 @@ def test_records_of_two_builds_of_one_dataset_are_refused():
     path, stale = records[0]
     stale = replace(stale, dataset=replace(stale.dataset, fingerprint="0" * 64))
     with pytest.raises(ResultError, match="different builds"):
-        leaderboard.render([(path, stale)] + records[1:])
+        render([(path, stale)] + records[1:])
 
 
 def test_no_records_is_a_clear_error():
     with pytest.raises(ResultError, match="pedbench run"):
-        leaderboard.render([])
+        render([])

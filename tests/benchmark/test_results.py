@@ -13,12 +13,13 @@ import pytest
 from benchmark.errors import ResultError
 from benchmark.fileio import dumps_json
 from benchmark.results import (
-    InstanceValues,
+    InstanceTable,
     check_dataset,
     instances_path,
     load_records,
     read_instances,
     read_record,
+    read_table,
     record_path,
     validate_record,
     write_record,
@@ -29,14 +30,14 @@ COMMITTED = sorted((Path(__file__).resolve().parents[2] / "leaderboard" / "recor
     "*/*.json"))
 
 
-def _instances(n: int = 4) -> dict[str, InstanceValues]:
+def _instances(n: int = 4) -> InstanceTable:
     ids = np.arange(n, dtype=np.int64)
-    return {"full": InstanceValues(ids, {"RMS": {"1.0": np.linspace(0, 1, n)}}),
-            "motion_changes": InstanceValues(ids[:2], {"RMS": {"1.0": np.ones(2)}})}
+    return InstanceTable(ids, ids // 2, {"RMS": {"1.0": np.linspace(0, 1, n)}},
+                         {"full": None, "motion_changes": np.array([0, 1])})
 
 
 def test_round_trip(tmp_path):
-    record = typed(make_record("cv", {"RMS": [0.2, 0.5, 0.8]}))
+    record = typed(make_record("cv", {"RMS": [0.2, 0.5, 0.8]}, n=(4, 2)))
     path = record_path(tmp_path, "synthetic", "cv")
     written = write_record(path, record, _instances())
     back = read_record(path)
@@ -44,11 +45,67 @@ def test_round_trip(tmp_path):
     assert back.per_instance.file == "cv.instances.npz"
     arrays = read_instances(path, back)
     assert list(arrays) == ["full", "motion_changes"]
-    np.testing.assert_array_equal(arrays["full"].of("RMS", "1.0"), np.linspace(0, 1, 4))
+    np.testing.assert_array_equal(arrays["full"].of("RMS", "1.0"),
+                                  np.linspace(0, 1, 4).astype(np.float32))
+    assert arrays["full"].of("RMS", "1.0").dtype == np.float32
     np.testing.assert_array_equal(arrays["motion_changes"].instance_ids, [0, 1])
+    np.testing.assert_array_equal(arrays["motion_changes"].pedestrian_ids, [0, 0])
+    np.testing.assert_array_equal(arrays["motion_changes"].of("RMS", "1.0"),
+                                  np.float32([0, 1 / 3]))
     assert arrays["full"].metric_names == {"RMS"} and arrays["full"].horizons == ("1.0",)
     assert [p.name for p, _ in load_records(tmp_path)] == ["cv.json"]
     assert not [p for p in path.parent.iterdir() if p.name.startswith(".")]
+
+
+def test_a_seed_has_its_own_file_and_the_name_must_match_the_record(tmp_path):
+    """Seed s > 0 goes to <name>@seed-<s>.json; a file whose name stands for another
+    predictor or seed than the record it holds is refused, naming both."""
+    record = typed(make_record("dipa", {"predRMS": [0.2, 0.5, 0.8]}, n=(4, 2)))
+    path = record_path(tmp_path, "synthetic", "dipa", 2)
+    assert path.name == "dipa@seed-2.json"
+    write_record(path, replace(record, seed=2), _instances())
+    assert read_record(path).seed == 2
+    (tmp_path / "synthetic" / "dipa.json").write_bytes(path.read_bytes())
+    with pytest.raises(ResultError, match="stands for 'dipa' seed 0 but it holds the record "
+                                          "of 'dipa' seed 2"):
+        read_record(tmp_path / "synthetic" / "dipa.json")
+    (tmp_path / "synthetic" / "app_net.json").mkdir()
+    with pytest.raises(ResultError, match="is a folder"):
+        read_record(tmp_path / "synthetic" / "app_net.json")
+
+
+def test_per_instance_files_swapped_with_their_digests_are_refused(tmp_path):
+    """The file carries its record's identity: swapping two predictors' per-instance files,
+    and the hashes that name them, is refused naming what differs."""
+    paths = {}
+    for name in ("a", "b"):
+        record = typed(make_record(name, {"RMS": [0.2, 0.5, 0.8]}, n=(4, 2)))
+        paths[name] = record_path(tmp_path, "synthetic", name)
+        write_record(paths[name], record, _instances())
+    data = {n: json.loads(p.read_text()) for n, p in paths.items()}
+    data["a"]["per_instance"], data["b"]["per_instance"] = (data["b"]["per_instance"],
+                                                            data["a"]["per_instance"])
+    paths["a"].write_text(json.dumps(data["a"]))
+    with pytest.raises(ResultError, match="belongs to another record \\(predictor 'b'"):
+        read_instances(paths["a"], read_record(paths["a"]))
+
+
+def test_object_arrays_in_a_per_instance_file_are_refused(tmp_path):
+    import hashlib
+    import io
+
+    path = record_path(tmp_path, "synthetic", "cv")
+    record = write_record(path, typed(make_record("cv", {"RMS": [0.2, 0.5, 0.8]}, n=(4, 2))),
+                          _instances())
+    buffer = io.BytesIO()
+    np.savez(buffer, identity=np.array([{"x": 1}], dtype=object))
+    instances_path(path).write_bytes(buffer.getvalue())
+    data = json.loads(path.read_text())
+    data["per_instance"]["sha256"] = hashlib.sha256(buffer.getvalue()).hexdigest()
+    path.write_text(json.dumps(data))
+    with pytest.raises(ResultError, match="not a readable per-instance file"):
+        read_instances(path, read_record(path))
+    assert record.per_instance is not None
 
 
 @pytest.mark.parametrize("path", COMMITTED, ids=lambda p: f"{p.parent.name}/{p.stem}")
@@ -56,19 +113,13 @@ def test_committed_records_read_and_write_back_byte_for_byte(path: Path, tmp_pat
     text = path.read_text(encoding="utf-8")
     record = read_record(path)
     assert dumps_json(record.to_json()) == text
-    if not instances_path(path).is_file():  # the ETH/UCY folds are committed without them
-        return
-    # and through storage: the same values and the same JSON but for the npz file's hash
-    instances = read_instances(path, record)
-    copy = write_record(tmp_path / path.name, record, instances)
-    again = read_instances(tmp_path / path.name, read_record(tmp_path / path.name))
-    for subset, values in instances.items():
-        np.testing.assert_array_equal(again[subset].instance_ids, values.instance_ids)
-        assert again[subset].values.keys() == values.values.keys()
-        for metric, by_h in values.values.items():
-            for horizon, column in by_h.items():
-                np.testing.assert_array_equal(again[subset].of(metric, horizon), column)
-    assert replace(copy, per_instance=record.per_instance) == record
+    # and through storage: the same values and the same bytes
+    table = read_table(path, record)
+    (tmp_path / "copy").mkdir()
+    copy = write_record(tmp_path / "copy" / path.name, record, table)
+    assert copy == record
+    assert instances_path(tmp_path / "copy" / path.name).read_bytes() == \
+        instances_path(path).read_bytes()
 
 
 def test_fields_an_older_record_lacks_stay_absent_and_null_stays_null():
@@ -133,7 +184,8 @@ def test_invalid_records_are_refused_naming_the_field(mutate, message):
 
 def test_corrupt_files_are_refused(tmp_path):
     path = record_path(tmp_path, "synthetic", "cv")
-    write_record(path, typed(make_record("cv", {"RMS": [0.2, 0.5, 0.8]})), _instances())
+    write_record(path, typed(make_record("cv", {"RMS": [0.2, 0.5, 0.8]}, n=(4, 2))),
+                 _instances())
     npz = instances_path(path)
     data = bytearray(npz.read_bytes())
     data[len(data) // 2] ^= 0xFF
@@ -153,9 +205,10 @@ def test_fingerprint_mismatch_is_refused():
 
 
 def test_non_finite_values_are_stored_as_null(tmp_path):
-    record = typed(make_record("dipa", {"NLL": [None, 1.0, 2.0]}))
+    record = typed(make_record("dipa", {"NLL": [None, 1.0, 2.0]}, n=(4, 2)))
     path = record_path(tmp_path, "synthetic", "dipa")
-    write_record(path, record, _instances())
+    table = _instances()
+    write_record(path, record, replace(table, values={"NLL": table.values["RMS"]}))
     assert json.loads(path.read_text())["evaluations"]["full"]["metrics"]["NLL"]["1.0"] is None
 
 
