@@ -27,6 +27,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
+from benchmark import paths
 from benchmark.errors import ResultError
 from benchmark.fileio import write_bytes_atomic, write_json_atomic
 
@@ -36,7 +37,6 @@ INSTANCES_SUFFIX = ".instances.npz"
 #: follow these in name order (:func:`ordered_sets`).
 EVALUATION_SETS = ("full", "motion_changes")
 _HORIZON_KEY = re.compile(r"^\d+\.\d$")
-_NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")
 #: Mode weights may exceed 1 by the forecast validator's tolerance on their sum.
 _WEIGHT_SLACK = 1e-6
 #: Array name of the instance ids of an evaluation set in the npz file ("<set>/instance_id";
@@ -352,10 +352,13 @@ class InstanceValues:
 
 
 def record_path(results_dir: Path, dataset_name: str, predictor_name: str) -> Path:
+    """Where the record of ``predictor_name`` on ``dataset_name`` lives under
+    ``results_dir``; ResultError when a name cannot be a file name (:func:`paths.check_name`)
+    or the path leads out of ``results_dir`` (:func:`paths.inside`)."""
     for label, value in (("dataset", dataset_name), ("predictor", predictor_name)):
-        if not _NAME.match(value):
-            raise ResultError(f"{label} name {value!r} cannot be used as a file name")
-    return Path(results_dir) / dataset_name / f"{predictor_name}.json"
+        paths.check_name(value, f"{label} name {value!r}", error=ResultError)
+    path = Path(results_dir) / dataset_name / f"{predictor_name}.json"
+    return paths.inside(results_dir, path, "result record", error=ResultError)
 
 
 def instances_path(path: Path) -> Path:

@@ -159,9 +159,31 @@ def test_non_finite_values_are_stored_as_null(tmp_path):
     assert json.loads(path.read_text())["evaluations"]["full"]["metrics"]["NLL"]["1.0"] is None
 
 
-def test_names_that_are_not_file_names_are_refused(tmp_path):
-    with pytest.raises(ResultError, match="file name"):
-        record_path(tmp_path, "../etc", "cv")
+@pytest.mark.parametrize("dataset, predictor", [
+    ("../etc", "cv"), ("..", "cv"), ("synthetic", ".."), ("synthetic", ".hidden"),
+    ("my set", "cv"), ("synthetic", "prédicteur"), ("", "cv"),
+])
+def test_names_that_are_not_file_names_are_refused(tmp_path, dataset, predictor):
+    with pytest.raises(ResultError, match="cannot be used as a file name: it "):
+        record_path(tmp_path, dataset, predictor)
+
+
+def test_a_record_path_that_a_link_leads_out_of_the_results_folder_is_refused(tmp_path):
+    results, elsewhere = tmp_path / "results", tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    results.mkdir()
+    (results / "synthetic").symlink_to(elsewhere)
+    with pytest.raises(ResultError, match=r"result record .* lies outside .*results"):
+        record_path(results, "synthetic", "cv")
+
+
+def test_a_symlinked_results_folder_keeps_working(tmp_path):
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    (tmp_path / "results").symlink_to(disk)
+    path = record_path(tmp_path / "results", "synthetic", "cv")
+    write_record(path, typed(make_record("cv", {"RMS": [0.2, 0.5, 0.8]})), _instances())
+    assert (disk / "synthetic" / "cv.json").is_file()
 
 
 def _three_sets() -> dict:
