@@ -8,7 +8,9 @@ Discovery reads only package metadata: no plugin module is imported until that p
 requested (:func:`create`) or listed (:func:`listing`). A plugin that fails to import or to
 construct is reported with its distribution and its error, and never hides the others. A
 name declared by two distributions is an error naming both; nothing is silently
-overwritten.
+overwritten. A predictor name becomes part of checkpoint and record paths, so a plugin whose
+name cannot be a file name (:func:`benchmark.paths.check_name`: ``../x``, ``my model``) is
+listed as broken and refused by :func:`resolve` before it is imported, trained or written.
 
 Setting ``PEDBENCH_DISABLE_PLUGIN_AUTOLOAD`` (to anything but ``0``, ``false``, ``no``,
 ``off`` or empty) restricts discovery to pedbench's own predictors, for reproducible runs in
@@ -26,6 +28,7 @@ from dataclasses import dataclass
 from importlib import metadata
 from typing import Any
 
+from benchmark import paths
 from benchmark.errors import RegistryError
 from benchmark.protocol import INPUT_NAMES, Predictor, is_trainable
 
@@ -131,14 +134,23 @@ def names(*, builtin_only: bool | None = None) -> list[str]:
 
 
 def resolve(name: str, *, builtin_only: bool | None = None) -> PluginInfo:
-    """The one plugin providing ``name``; RegistryError if it is unknown or declared twice."""
+    """The one plugin providing ``name``; RegistryError if it is unknown, declared twice or
+    not usable as a file name."""
     found = plugins(builtin_only=builtin_only)
     if name not in found:
         raise RegistryError(_unknown_message(name, found, builtin_only))
     providers = found[name]
     if len(providers) > 1:
         raise RegistryError(_duplicate_message(name, providers))
+    _check_plugin_name(providers[0])
     return providers[0]
+
+
+def _check_plugin_name(info: PluginInfo) -> None:
+    paths.check_name(
+        info.name, f"predictor name {info.name!r} from distribution "
+        f"'{info.distribution} {info.version}'", error=RegistryError,
+        fix=f"ask the authors of {info.distribution} to rename that entry point, or uninstall it")
 
 
 def _unknown_message(
@@ -246,6 +258,10 @@ def default_config(info: PluginInfo) -> dict[str, Any]:
 
 
 def _listing_of(info: PluginInfo) -> PredictorListing:
+    problem = paths.name_problem(info.name)
+    if problem is not None:  # never imported: it could not be trained or recorded
+        return PredictorListing(info, None, None, f"the name cannot be used as a file name: "
+                                                  f"it {problem}")
     try:
         predictor = _instantiate(info, {})
     except RegistryError as exc:

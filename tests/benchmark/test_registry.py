@@ -132,6 +132,74 @@ def fake(fake_root: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     return fake_root
 
 
+def install_fake_plugins(root: Path, monkeypatch: pytest.MonkeyPatch,
+                         distributions: dict[tuple[str, str], dict[str, str]],
+                         modules: dict[str, str]) -> Path:
+    """Write ``distributions`` and ``modules`` under ``root`` and make them the only
+    installed plugins for the rest of the test."""
+    for (name, version), entries in distributions.items():
+        write_fake_distribution(root, name, version, entries)
+    for module, source in modules.items():
+        (root / f"{module}.py").write_text(textwrap.dedent(source), encoding="utf-8")
+        monkeypatch.delitem(sys.modules, module, raising=False)
+    monkeypatch.syspath_prepend(str(root))
+    monkeypatch.setattr(registry, "_entry_points", lambda: entry_points_under(root))
+    monkeypatch.delenv(registry.DISABLE_ENV, raising=False)
+    return root
+
+
+#: Entry-point names that must never become part of a path, with why not.
+BAD_NAMES = {
+    "../../../victim": "contains '/'",
+    "/tmp/x": "contains '/'",
+    "": "is empty",
+    "..": "starts with '.'",
+    "my model": "contains ' '",
+    "prédicteur": "contains 'é'",
+}
+
+
+@pytest.fixture()
+def badly_named(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """An 'evil-plugin' declaring one trainable predictor under every bad name, and 'ok'."""
+    entries = {name: "fake_evil:Trainable" for name in BAD_NAMES}
+    return install_fake_plugins(
+        tmp_path / "site", monkeypatch,
+        {("evil-plugin", "1.0"): {**entries, "ok": "fake_evil_ok:Fine"}},
+        {"fake_evil": FAKE_MODULES["fake_good"].replace("Gamma", "Trainable"),
+         "fake_evil_ok": FAKE_MODULES["fake_builtin"].replace("Alpha", "Fine")})
+
+
+def test_badly_named_plugins_are_listed_as_broken_without_being_imported(
+    badly_named: Path
+) -> None:
+    rows = {r.plugin.name: r for r in registry.listing()}
+    assert set(rows) == {*BAD_NAMES, "ok"} and rows["ok"].error is None
+    for name, problem in BAD_NAMES.items():
+        row = rows[name]
+        assert row.error == f"the name cannot be used as a file name: it {problem}"
+        assert row.inputs is None and row.trains is None
+    assert "fake_evil" not in sys.modules
+    table = registry.format_listing(registry.listing())
+    assert "error: the name cannot be used as a file name: it contains '/'" in table
+
+
+@pytest.mark.parametrize("name", list(BAD_NAMES), ids=["traversal", "absolute", "empty",
+                                                       "parent", "space", "unicode"])
+def test_badly_named_plugins_are_refused_naming_their_distribution(
+    badly_named: Path, name: str
+) -> None:
+    for call in (registry.resolve, registry.create):
+        with pytest.raises(RegistryError) as caught:
+            call(name)
+        assert str(caught.value) == (
+            f"predictor name {name!r} from distribution 'evil-plugin 1.0' cannot be used as a "
+            f"file name: it {BAD_NAMES[name]}; ask the authors of evil-plugin to rename that "
+            "entry point, or uninstall it")
+    assert "fake_evil" not in sys.modules
+    assert registry.create("ok")[0].distribution == "evil-plugin"
+
+
 def test_discovery_carries_distribution_and_version_and_imports_nothing(fake: Path) -> None:
     found = registry.plugins()
     assert list(found) == sorted(["alpha", "shared", *THIRD_PARTY])
