@@ -19,7 +19,9 @@ training never costs the checkpoint that was there:
 - ``pedbench-checkpoint.json`` (the key plus the SHA-256 of every saved file) is written
   after ``save`` succeeds and marks the checkpoint complete.
 
-The seed is checked before any folder is touched.
+The seed is checked before any folder is touched, and every folder is proven to lie inside
+``$PEDBENCH_HOME/checkpoints`` (resolved, so that folder may be a symlink) before it is
+created, removed or renamed (:func:`benchmark.paths.inside`).
 """
 
 from __future__ import annotations
@@ -60,8 +62,14 @@ class CheckpointState:
 def checkpoint_dir(dataset: Dataset, predictor_name: str, variant: str | None = None) -> Path:
     """The folder of ``predictor_name``'s checkpoint on ``dataset``: the default setting's
     when ``variant`` is None, else that of :func:`variant_name`'s setting."""
-    folder = predictor_name if variant is None else f"{predictor_name}@{variant}"
-    return paths.checkpoints_dir() / f"{dataset.name}-{dataset.fingerprint[:12]}" / folder
+    paths.check_name(predictor_name, f"predictor name {predictor_name!r}")
+    paths.check_name(dataset.name, f"dataset name {dataset.name!r}")
+    folder = predictor_name
+    if variant is not None:
+        folder += f"@{paths.check_name(variant, f'checkpoint variant {variant!r}')}"
+    root = paths.checkpoints_dir()
+    path = root / f"{dataset.name}-{dataset.fingerprint[:12]}" / folder
+    return paths.inside(root, path, "checkpoint folder")
 
 
 def variant_name(config: dict, seed: int, default_config: dict | None) -> str | None:
@@ -75,7 +83,8 @@ def variant_name(config: dict, seed: int, default_config: dict | None) -> str | 
 
 def training_dir(directory: Path) -> Path:
     """Where the checkpoint that will replace ``directory`` is trained."""
-    return directory.with_name(f".{directory.name}.training")
+    staging = directory.with_name(f".{directory.name}.training")
+    return paths.inside(paths.checkpoints_dir(), staging, "training folder")
 
 
 def check_seed(seed: object) -> int:
@@ -184,6 +193,9 @@ def _load(predictor: Any, directory: Path) -> CheckpointState:
 
 def _replace(directory: Path, successor: Path) -> None:
     """Put the complete checkpoint ``successor`` in place of ``directory`` by renames."""
+    root = paths.checkpoints_dir()
+    for path, what in ((directory, "checkpoint folder"), (successor, "training folder")):
+        paths.inside(root, path, what)  # again: links may have changed while it trained
     old = directory.with_name(f".{directory.name}.old-{uuid.uuid4().hex}")
     if directory.exists():
         os.replace(directory, old)

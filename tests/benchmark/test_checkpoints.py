@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from benchmark import checkpoints
+from benchmark import checkpoints, paths
 from benchmark.cli import main
 from benchmark.data.format import open_dataset
 from benchmark.errors import PedbenchError
@@ -94,3 +94,83 @@ def test_train_with_a_negative_seed_is_a_usage_error(capsys, dataset, trained):
     assert "--seed: expected a whole number from 0 to 4294967295, got '-1'" in \
         capsys.readouterr().err
     assert _snapshot(directory) == before
+
+
+# --- names and links that lead out of the checkpoints folder ---------------------------------
+
+
+def _tree(root, *, leaving_out):
+    """Every path under ``root`` (not following links) with the bytes of each file, less those
+    under ``leaving_out``."""
+    return {p: (p.read_bytes() if p.is_file() and not p.is_symlink() else None)
+            for p in root.rglob("*") if leaving_out not in (p, *p.parents)}
+
+
+#: A trainable plugin that runs on positions-only data: saving writes ``model.json``.
+TRAINABLE_MODULE = """
+    import numpy as np
+    from benchmark.protocol import Forecast
+
+    class Trainable:
+        inputs = frozenset({"positions"})
+        def fit(self, train, val, *, seed, progress):
+            pass
+        def save(self, directory):
+            (directory / "model.json").write_text("{}")
+        def load(self, directory):
+            pass
+        def predict(self, history):
+            b, t = history.batch_size, len(history.future_timestamps)
+            means = np.repeat(history.positions[:, None, -1:, :], t, axis=2)
+            return Forecast(means=means, covariances=None, weights=np.ones((b, 1)))
+"""
+
+
+@pytest.mark.parametrize("verb", ["run", "train"])
+def test_a_plugin_named_to_lead_out_of_the_cache_never_trains_or_writes(
+        tmp_path, monkeypatch, capsys, dataset, verb):
+    """'../../../victim' as a checkpoint folder is $PEDBENCH_HOME/../victim: the user's file."""
+    from tests.benchmark.test_registry import install_fake_plugins
+
+    home = tmp_path / "user" / "home"
+    monkeypatch.setenv("PEDBENCH_HOME", str(home))
+    (tmp_path / "user").mkdir()
+    victim = tmp_path / "user" / "victim"
+    victim.write_text("the user's own file")
+    install_fake_plugins(tmp_path / "site", monkeypatch,
+                         {("evil-plugin", "1.0"): {"../../../victim": "fake_evil:Trainable"}},
+                         {"fake_evil": TRAINABLE_MODULE})
+    before = _tree(tmp_path, leaving_out=home)
+    code = main(["--no-progress", verb, "--predictor", "../../../victim",
+                 "--dataset", str(dataset.path)])
+    assert victim.read_text() == "the user's own file"
+    assert _tree(tmp_path, leaving_out=home) == before  # nothing created, changed or imported
+    assert not (home / "checkpoints").exists()
+    assert code == 1
+    assert ("error: predictor name '../../../victim' from distribution 'evil-plugin 1.0' "
+            "cannot be used as a file name") in capsys.readouterr().err
+
+
+def test_a_symlinked_checkpoints_folder_keeps_working(dataset, tmp_path):
+    disk = tmp_path / "other-disk"
+    disk.mkdir()
+    (tmp_path / "home").mkdir()
+    (tmp_path / "home" / "checkpoints").symlink_to(disk)
+    state = _train(dataset, Fake(offset=0.5))
+    assert state.trained_now and state.directory == checkpoints.checkpoint_dir(dataset, "fake")
+    assert (disk / state.directory.relative_to(tmp_path / "home" / "checkpoints") /
+            "model.json").is_file()
+    assert not _train(dataset, Fake(offset=0.5)).trained_now
+
+
+def test_a_link_out_of_the_checkpoints_folder_is_refused_before_training(dataset, tmp_path):
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    directory = paths.checkpoints_dir() / f"tiny-{dataset.fingerprint[:12]}"
+    directory.parent.mkdir(parents=True)
+    directory.symlink_to(outside)
+    predictor = Fake(offset=0.5)
+    with pytest.raises(PedbenchError, match=r"checkpoint folder .* lies outside .*checkpoints "
+                                            r"\(it resolves to .*outside/fake\)"):
+        _train(dataset, predictor)
+    assert predictor.fits == [] and list(outside.iterdir()) == []
