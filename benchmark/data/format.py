@@ -23,6 +23,14 @@ A dataset is a folder::
 The **fingerprint** is the SHA-256 of ``manifest.json``'s bytes. The manifest holds no
 creation time, so the same inputs and options always give the same fingerprint.
 
+A dataset's **name** is part of checkpoint and record paths, so it is always a valid name
+(:func:`benchmark.paths.check_name`). A builder names a dataset by :func:`dataset_name`: the
+name it is given (``--name``), checked before any work, or else one derived from the
+folder's name (``my set`` -> ``my-set``, :func:`benchmark.paths.derive_name`). The writer
+refuses any other name, and a manifest whose name is not valid (hand-edited, or written by
+a pedbench without this rule) is read under the name derived from it the same way, so such a
+dataset opens, trains and records without a rebuild.
+
 Writing goes to a hidden sibling folder that is renamed into place only when complete, so a
 failed or interrupted write never leaves a half-written dataset under the final name.
 
@@ -57,6 +65,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from benchmark import paths
 from benchmark.data import verified
 from benchmark.data.subsets import (
     MOTION_CHANGE_SEED,
@@ -79,6 +88,8 @@ SKIPPED_COLUMNS = ("file", "reason")
 TABLES = ("tracks", "frames")
 SPLITS = ("train", "val", "test")
 NUM_KEYPOINTS = 17
+#: The name of a dataset whose folder name gives no letter or digit to derive one from.
+FALLBACK_NAME = "dataset"
 _SPLIT_ARRAYS = {
     "history": np.float64,
     "future": np.float64,
@@ -158,6 +169,15 @@ class _GrowingNpy:
         self.handle.close()
 
 
+def dataset_name(out: Path | str, name: str | None = None) -> str:
+    """The name of the dataset a builder writes to the folder ``out``: ``name`` when given
+    (a DatasetError at once when it cannot be a file name), else the folder's name made
+    valid by :func:`benchmark.paths.derive_name` ("my set" -> "my-set")."""
+    if name is not None:
+        return paths.check_name(name, f"dataset name {name!r}", error=DatasetError)
+    return paths.derive_name(Path(out).absolute().name, FALLBACK_NAME)
+
+
 @dataclass(frozen=True)
 class SplitArrays:
     """The per-split instance arrays a builder hands to :class:`DatasetWriter`."""
@@ -195,7 +215,7 @@ class DatasetWriter:
         with_keypoints: bool = False,
     ) -> None:
         self.out_dir = Path(out_dir)
-        self.name = name
+        self.name = paths.check_name(name, f"dataset name {name!r}", error=DatasetError)
         self.crop_size = crop_size
         self.with_keypoints = with_keypoints
         self._check_replaceable()
@@ -708,7 +728,9 @@ class Dataset:
     # --- manifest views -------------------------------------------------------------
     @property
     def name(self) -> str:
-        return self.manifest["name"]
+        """The name records and checkpoints use: the manifest's, or the valid name derived
+        from it when it is not one (see the module docstring)."""
+        return paths.derive_name(self.manifest["name"], FALLBACK_NAME)
 
     @property
     def rate_hz(self) -> float:

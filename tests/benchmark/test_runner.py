@@ -132,6 +132,28 @@ def test_another_dataset_build_never_reuses_a_checkpoint(tmp_path, fake):
     assert fake[1].fits, "a checkpoint trained on other data was reused"
 
 
+@pytest.mark.parametrize("manifest_name, name", [
+    ("my set", "my-set"), ("données", "donnees"), ("../../../victim", "victim"),
+    ("/tmp/x", "tmp-x"), ("数据", "dataset"),
+])
+def test_a_dataset_whose_manifest_name_is_no_file_name_trains_and_records_under_a_valid_one(
+        tmp_path, fake, monkeypatch, manifest_name, name):
+    """A manifest written by hand or by a pedbench without the name rule: the dataset is
+    not refused after training, it is read under the derived name."""
+    monkeypatch.setenv("PEDBENCH_HOME", str(tmp_path / "home"))
+    folder = write_tiny_dataset(tmp_path / "ds", crop_size=None, with_keypoints=False)
+    manifest = folder / "manifest.json"
+    manifest.write_text(json.dumps({**json.loads(manifest.read_text()), "name": manifest_name}))
+    dataset = open_dataset(folder)
+    assert dataset.name == name
+    outcome = _run(dataset, tmp_path)
+    assert outcome.checkpoint.trained_now
+    assert outcome.path == tmp_path / "results" / name / "fake.json"
+    assert read_record(outcome.path).dataset.name == name
+    assert outcome.checkpoint.directory == (
+        tmp_path / "home" / "checkpoints" / f"{name}-{dataset.fingerprint[:12]}" / "fake")
+
+
 def test_interrupted_training_resumes_in_the_same_folder(dataset, tmp_path, fake):
     with pytest.raises(KeyboardInterrupt):
         _run(dataset, tmp_path, config={"fail_after_fit": True})

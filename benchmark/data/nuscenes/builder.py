@@ -49,6 +49,7 @@ from benchmark.data.format import (
     build_lock,
     check_replaceable,
     claim_work_folder,
+    dataset_name,
 )
 from benchmark.data.nuscenes.assemble import FinishedScene, assemble
 from benchmark.data.nuscenes.cropfile import CropFile
@@ -115,7 +116,9 @@ def build(
             workers must see ``dataroot`` and ``out``'s parent at the same paths (see
             :mod:`benchmark.scaleout`). The dataset is the same for every choice.
         seed: seed of the train/val division.
-        name: dataset name in the manifest (default: the folder name of ``out``).
+        name: dataset name in the manifest, refused before any work when it cannot be a file
+            name (default: derived from the folder name of ``out``, see
+            :func:`benchmark.data.format.dataset_name`).
         progress: show a progress bar.
         pose_backend: a pose backend (:data:`benchmark.pose.BACKENDS`) that fills
             ``keypoints.npy`` once the dataset is assembled (see
@@ -126,6 +129,7 @@ def build(
     if scheduler is not None:  # the paths are sent to workers whose folder may be another
         dataroot, out = dataroot.absolute(), out.absolute()
     check_replaceable(out)
+    name = dataset_name(out, name)
     settings = _settings(anchor, stride, crop_size, workers, thresholds)
     if pose_backend is not None:
         _check_pose(pose_backend, dataroot, version)
@@ -147,7 +151,7 @@ def build(
                 crops.create()
             _run_scenes(tables, finished, settings, crops, executor, progress=progress)
         crops.finish(sum(f.summary["crop_rows"]["count"] for f in finished))
-        dataset = assemble(finished, crops, out, name=name or out.name, seed=seed,
+        dataset = assemble(finished, crops, out, name=name, seed=seed,
                            history_steps=HISTORY_STEPS, future_steps=FUTURE_STEPS,
                            horizons_s=HORIZONS_S, rate_hz=1e6 / GRID_STEP_US, source=source,
                            builder=builder, counts=_counts(finished, skipped),

@@ -210,6 +210,9 @@ def test_stride_keeps_every_nth_grid_step(built, dataroot: Path, tmp_path: Path)
     ({"workers": 0}, "workers must be an integer >= 1"),
     ({"pose_backend": "nope"}, "unknown pose backend 'nope'; available: oracle, blazepose"),
     ({"min_height": 4}, "unknown view threshold 'min_height'"),
+    ({"name": "my set"}, "dataset name 'my set' cannot be used as a file name: it contains ' '"),
+    ({"name": "../../x"}, r"dataset name '\.\./\.\./x' cannot be used as a file name"),
+    ({"name": ""}, "dataset name '' cannot be used as a file name: it is empty"),
 ])
 def test_bad_options_are_refused(dataroot: Path, tmp_path: Path, options, message) -> None:
     with pytest.raises(DatasetError, match=message):
@@ -512,6 +515,22 @@ def test_workers_use_processes_and_change_nothing(built, dataroot: Path, tmp_pat
     dataset = build(dataroot, VERSION, tmp_path / built.path.name, workers=2, progress=False)
     assert started == [2]
     assert dataset.fingerprint == built.fingerprint
+
+
+def test_a_folder_name_that_is_no_file_name_gives_a_derived_dataset_name(
+        dataroot: Path, tmp_path: Path) -> None:
+    """Built into 'my set', the dataset is 'my-set' (what records and checkpoints use), and
+    it is the dataset built into 'my-set' byte for byte."""
+    from benchmark import checkpoints
+    from benchmark.results import record_path
+
+    spaced = build(dataroot, VERSION, tmp_path / "my set", progress=False)
+    assert spaced.name == spaced.manifest["name"] == "my-set"
+    assert spaced.path == tmp_path / "my set"
+    assert record_path(tmp_path / "results", spaced.name, "dipa").parent.name == "my-set"
+    assert checkpoints.checkpoint_dir(spaced, "dipa").parent.name.startswith("my-set-")
+    named = build(dataroot, VERSION, tmp_path / "my-set", progress=False)
+    assert named.fingerprint == spaced.fingerprint
 
 
 def test_rebuilding_gives_the_same_fingerprint(built, dataroot: Path, tmp_path: Path) -> None:

@@ -7,7 +7,13 @@ import json
 import numpy as np
 import pytest
 
-from benchmark.data.format import DatasetWriter, SplitArrays, open_dataset, step_times
+from benchmark.data.format import (
+    DatasetWriter,
+    SplitArrays,
+    dataset_name,
+    open_dataset,
+    step_times,
+)
 from benchmark.data.subsets import constant_velocity_ade, motion_changes
 from benchmark.errors import DatasetError
 from tests.helpers import write_tiny_dataset
@@ -91,6 +97,24 @@ def test_a_folder_that_is_not_a_dataset_is_never_replaced(tmp_path):
     with pytest.raises(DatasetError, match="not a pedbench dataset"):
         DatasetWriter(sources, name="x")
     assert (sources / "precious.txt").exists()
+
+
+@pytest.mark.parametrize("folder, name", [
+    ("tiny", "tiny"), ("my set", "my-set"), ("données", "donnees"), ("数据", "dataset"),
+    (".hidden", "hidden"),
+])
+def test_a_dataset_is_named_after_its_folder_made_valid(tmp_path, folder, name):
+    assert dataset_name(tmp_path / folder) == name
+    assert dataset_name(tmp_path / folder, "given") == "given"
+
+
+@pytest.mark.parametrize("bad", ["../../../victim", "/tmp/x", "", "my set", "données", ".."])
+def test_a_given_name_that_cannot_be_a_file_name_is_refused(tmp_path, bad):
+    with pytest.raises(DatasetError, match=f"dataset name {bad!r} cannot be used as a file "):
+        dataset_name(tmp_path / "ds", bad)
+    with pytest.raises(DatasetError, match="cannot be used as a file name"):
+        DatasetWriter(tmp_path / "ds", name=bad)
+    assert list(tmp_path.iterdir()) == []  # refused before the writer made any folder
 
 
 def test_writer_checks_shapes_and_crop_indices(tmp_path):
