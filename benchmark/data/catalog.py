@@ -3,7 +3,9 @@
 Without ``--dataset``, commands use the embedded default: the synthetic world, generated as
 a nuScenes-format dataroot and built by the same builder as real data, on first use, into
 ``$PEDBENCH_HOME`` and reused afterwards. A lock file keeps two processes from building it
-at once.
+at once. Its dataset and dataroot folders are proven to lie inside the cache's
+``datasets`` and ``dataroots`` folders (resolved, so those may be symlinks to another disk)
+before anything there is built, removed or replaced.
 """
 
 from __future__ import annotations
@@ -68,6 +70,7 @@ def default_dataset(*, progress: bool = True) -> Dataset:
         raise DatasetError(
             f"the default dataset is not built at {target} and {NO_DEFAULT_BUILD_ENV} is set"
         )
+    paths.inside(paths.datasets_dir(), target, "the default dataset's folder")
     with _lock(paths.home() / ".default-dataset.lock"):
         if (target / MANIFEST).is_file():
             if _current(target):  # another process built it while we waited
@@ -99,7 +102,8 @@ def _build_default(target: Path, *, progress: bool) -> Dataset:
     from benchmark.data.synthetic.extras import CONFIG_FILE
 
     workers = max(1, min(os.cpu_count() or 1, 8))
-    dataroot = paths.dataroots_dir() / paths.DEFAULT_DATASET
+    dataroot = paths.inside(paths.dataroots_dir(), paths.dataroots_dir() / paths.DEFAULT_DATASET,
+                            "the default dataroot")
     print(
         f"pedbench: first use: generating the embedded synthetic world "
         f"({DEFAULT_CONFIG.scenes} scenes, nuScenes format) into {dataroot} and building the "

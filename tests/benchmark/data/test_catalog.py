@@ -9,7 +9,7 @@ import pytest
 import benchmark.data.synthetic as synthetic
 from benchmark import paths
 from benchmark.data import catalog
-from benchmark.errors import DatasetError
+from benchmark.errors import DatasetError, PedbenchError
 from tests.helpers import write_tiny_dataset
 
 
@@ -68,3 +68,50 @@ def test_a_default_from_another_pedbench_version_is_rebuilt(small_default, capsy
     assert "another pedbench version" in capsys.readouterr().err
     assert len(small_default) == 2  # the old dataroot was regenerated too
     assert again.fingerprint == first.fingerprint
+
+
+@pytest.fixture()
+def fake_default_build(monkeypatch, tmp_path):
+    """The default's generation and build, replaced by a tiny dataset (records each call)."""
+    import benchmark.data.nuscenes as nuscenes
+
+    monkeypatch.setenv("PEDBENCH_HOME", str(tmp_path / "home"))
+    monkeypatch.delenv(catalog.NO_DEFAULT_BUILD_ENV, raising=False)
+    calls = []
+
+    def generate(dataroot, config, **kwargs):
+        calls.append(("generate", dataroot))
+        (dataroot / config.version).mkdir(parents=True)
+
+    def build(dataroot, version, out, **kwargs):
+        calls.append(("build", out))
+        return catalog.open_dataset(write_tiny_dataset(out, crop_size=None, name="synthetic"))
+
+    monkeypatch.setattr(synthetic, "generate", generate)
+    monkeypatch.setattr(nuscenes, "build", build)
+    return calls
+
+
+def test_the_default_builds_into_symlinked_cache_folders(fake_default_build, tmp_path):
+    """$PEDBENCH_HOME/datasets and dataroots on another disk, reached by links, keep working."""
+    disk = tmp_path / "other-disk"
+    (tmp_path / "home").mkdir()
+    for folder in ("datasets", "dataroots"):
+        (disk / folder).mkdir(parents=True)
+        (tmp_path / "home" / folder).symlink_to(disk / folder)
+    dataset = catalog.resolve_dataset(None, progress=False)
+    assert dataset.path == paths.datasets_dir() / "synthetic"
+    assert (disk / "datasets" / "synthetic" / "manifest.json").is_file()
+    assert (disk / "dataroots" / "synthetic").is_dir()
+    assert [kind for kind, _ in fake_default_build] == ["generate", "build"]
+
+
+def test_a_link_out_of_the_datasets_folder_is_never_replaced(fake_default_build, tmp_path):
+    """An out-of-date default behind a link to the user's own folder: refused, not removed."""
+    users = write_tiny_dataset(tmp_path / "users-data", crop_size=None, name="synthetic")
+    paths.datasets_dir().mkdir(parents=True)
+    (paths.datasets_dir() / "synthetic").symlink_to(users)
+    with pytest.raises(PedbenchError, match=r"default dataset's folder .* lies outside .*"
+                                            r"datasets \(it resolves to .*users-data\)"):
+        catalog.resolve_dataset(None, progress=False)
+    assert (users / "manifest.json").is_file() and fake_default_build == []
