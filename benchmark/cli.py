@@ -512,7 +512,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "never more than the cores or the scenes); the dataset is identical for any "
                    "number")
     _add_scheduler_flag(b, "scene", "--dataroot and --out")
-    b.add_argument("--name", help="dataset name (default: the output folder's name)")
+    b.add_argument("--name", help="dataset name of letters, digits, _ . + - (default: the "
+                   "output folder's name made one: 'my set' gives 'my-set')")
     b.add_argument("--seed", type=int, default=0, help="seed of the train/val division")
     b.add_argument("--min-box-height-px", type=float,
                    help="smallest kept box height at 900 px image height (default 20)")
