@@ -80,8 +80,12 @@ def inside(root: str | Path, path: str | Path, what: str, *,
     """``path`` (as given) once proven to lie strictly inside ``root``, both resolved with
     every symlink followed; else ``error`` naming ``what`` and where it leads. So a
     symlinked ``root`` is fine, and a name or link leading out of it is refused."""
-    real_root = Path(root).expanduser().resolve()
-    real = Path(path).expanduser().resolve()
+    try:
+        real_root = Path(root).expanduser().resolve()
+        real = Path(path).expanduser().resolve()
+    except (OSError, RuntimeError) as exc:  # RuntimeError: a symlink loop
+        raise error(f"{what} {path} cannot be resolved ({exc}); remove the link loop or "
+                    "unreadable folder on the way to it") from None
     if real_root not in real.parents:
         leads = "" if real == Path(path).absolute() else f" (it resolves to {real})"
         raise error(

@@ -92,3 +92,10 @@ def test_inside_accepts_a_symlinked_folder(tmp_path):
     (tmp_path / "home" / "datasets").symlink_to(disk)
     root = tmp_path / "home" / "datasets"
     assert paths.inside(root, root / "synthetic", "dataset") == root / "synthetic"
+
+
+def test_inside_names_a_symlink_loop_in_one_sentence(tmp_path):
+    (tmp_path / "a").symlink_to(tmp_path / "b")
+    (tmp_path / "b").symlink_to(tmp_path / "a")
+    with pytest.raises(PedbenchError, match=r"^record .*a/x cannot be resolved \(.*loop"):
+        paths.inside(tmp_path, tmp_path / "a" / "x", "record")
