@@ -27,6 +27,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
+from benchmark import paths
 from benchmark.errors import ResultError
 from benchmark.fileio import write_bytes_atomic, write_json_atomic
 
@@ -38,7 +39,6 @@ SEED_SEPARATOR = "@seed-"
 #: follow these in name order (:func:`ordered_sets`).
 EVALUATION_SETS = ("full", "motion_changes")
 _HORIZON_KEY = re.compile(r"^\d+\.\d$")
-_NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")
 #: Mode weights may exceed 1 by the forecast validator's tolerance on their sum.
 _WEIGHT_SLACK = 1e-6
 #: Array names in the per-instance file: the identity (a JSON string), every test instance's
@@ -410,12 +410,16 @@ class InstanceTable:
 def record_path(results_dir: Path, dataset_name: str, predictor_name: str,
                 seed: int = 0) -> Path:
     """``<results>/<dataset>/<predictor>.json`` for seed 0, ``<predictor>@seed-<s>.json``
-    for seed s (the seeds of one predictor form its run group)."""
+    for seed s (the seeds of one predictor form its run group); ResultError when a name
+    cannot be a file name (:func:`paths.check_name`) or the path leads out of
+    ``results_dir`` (:func:`paths.inside`)."""
     for label, value in (("dataset", dataset_name), ("predictor", predictor_name)):
-        if not _NAME.match(value):
-            raise ResultError(f"{label} name {value!r} cannot be used as a file name")
+        paths.check_name(value, f"{label} name {value!r}", error=ResultError)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ResultError(f"seed {seed!r} is not a training seed (a whole number, 0 or more)")
     stem = predictor_name if seed == 0 else f"{predictor_name}{SEED_SEPARATOR}{seed}"
-    return Path(results_dir) / dataset_name / f"{stem}.json"
+    path = Path(results_dir) / dataset_name / f"{stem}.json"
+    return paths.inside(results_dir, path, "result record", error=ResultError)
 
 
 def parse_record_name(path: Path) -> tuple[str, int] | None:
