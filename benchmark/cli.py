@@ -101,6 +101,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         progress=not args.no_progress, builtin_only=args.builtin_only,
     )
     dataset = resolve_dataset(args.dataset, progress=base.progress)
+    if args.verify:
+        problems = dataset.verify(progress=base.progress)
+        if problems:
+            raise PedbenchError(f"{dataset.path}: {len(problems)} file(s) do not match the "
+                                f"manifest ({problems[0]}); rebuild the dataset")
     jobs = runner.plan_jobs(names, _seeds(args), config=config,
                             builtin_only=args.builtin_only)
     if len(jobs) == 1:
@@ -509,6 +514,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train and score seeds 0 to N - 1 of each learned predictor, one "
                    "record each (default 1; --seed S instead runs the one seed S)")
     p.add_argument("--no-intervals", action="store_true", help="print values only")
+    p.add_argument("--verify", action="store_true",
+                   help="hash every dataset file first (as 'pedbench verify'), which also "
+                   "catches a file changed on disk after an earlier run checked it")
     p.set_defaults(func=cmd_run, seed=None)
 
     p = sub.add_parser("train", help="train only")

@@ -31,6 +31,13 @@ INPUT_NAMES = frozenset({"positions", "crops", "keypoints", "views"})
 MAX_MODES = 10
 #: Tolerance on the sum of each row of mode weights.
 WEIGHT_SUM_TOLERANCE = 1e-6
+#: Largest distance of a predicted mean from the instance's last history position, metres:
+#: beyond it a forecast is a bug (a unit or frame mistake), and its squared errors would
+#: overflow the metrics rather than score.
+MAX_FORECAST_DISTANCE_M = 1e6
+#: Range of a covariance's variances, m²: below (a standard deviation under a micrometre) or
+#: above (over a thousand kilometres) the NLL is dominated by floating-point overflow.
+VARIANCE_RANGE_M2 = (1e-12, 1e12)
 
 
 @dataclass(frozen=True)
@@ -221,6 +228,7 @@ class _ForecastChecker:
                 f"shape {fc.means.shape}",
             )
         self._check_finite("means", fc.means)
+        self._check_reach(fc.means)
         self._check_array("weights", fc.weights, 2)
         if fc.weights.shape != (batch, k):
             self.fail(None, f"weights of shape ({batch}, {k})", f"shape {fc.weights.shape}")
@@ -255,6 +263,15 @@ class _ForecastChecker:
         if rows.size:
             self.fail(int(rows[0]), f"finite {field}", "NaN or infinity")
 
+    def _check_reach(self, means: np.ndarray) -> None:
+        last = np.asarray(self.history.positions, dtype=np.float64)[:, -1]
+        far = np.abs(means - last[:, None, None]).max(axis=(1, 2, 3)) > MAX_FORECAST_DISTANCE_M
+        rows = np.flatnonzero(far)
+        if rows.size:
+            row = int(rows[0])
+            self.fail(row, f"means within {MAX_FORECAST_DISTANCE_M:g} m of the last history "
+                      "position", f"a mean {np.abs(means[row]).max():.3g} m from the origin")
+
     def _check_covariances(self, cov: object, shape: tuple[int, ...]) -> None:
         self._check_array("covariances", cov, 5)
         if cov.shape != shape:
@@ -273,6 +290,14 @@ class _ForecastChecker:
                 f"off-diagonal entries {b[row][tuple(i)]!r} and {c[row][tuple(i)]!r} "
                 f"at mode {i[0]}, step {i[1]}",
             )
+        low, high = VARIANCE_RANGE_M2
+        absurd = (np.minimum(a, d) < low) & (a > 0) & (d > 0) | (np.maximum(a, d) > high)
+        rows = np.flatnonzero(absurd.reshape(len(cov), -1).any(axis=1))
+        if rows.size:
+            row = int(rows[0])
+            i = tuple(np.argwhere(absurd[row])[0])
+            self.fail(row, f"variances from {low:g} to {high:g} m²",
+                      f"{cov[row][i].tolist()} at mode {i[0]}, step {i[1]}")
         # Sylvester's criterion for a symmetric 2x2 matrix.
         indefinite = (a <= 0) | (a * d - b * c <= 0)
         rows = np.flatnonzero(indefinite.reshape(len(cov), -1).any(axis=1))

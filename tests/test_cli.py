@@ -282,3 +282,24 @@ def test_one_careless_plugin_cannot_sink_a_run_of_several(capsys, dataset, tmp_p
     assert code == 1 and "'exits' (careless-plugins 1.0) failed: SystemExit" in err
     code, _, err = _main(capsys, *args[:5], "--predictor", "interrupts")
     assert code == 1 and "without an interrupt signal" in err and "resume" not in err
+
+
+def test_run_verify_catches_a_byte_changed_after_a_remembered_check(capsys, dataset, tmp_path):
+    """A split file changed in place with its size and time kept passes the remembered check
+    of a plain run; ``run --verify`` hashes every file again and refuses, naming the file."""
+    import shutil
+
+    copy = tmp_path / "tiny"
+    shutil.copytree(dataset, copy)
+    args = ["run", "--predictor", "cv", "--dataset", str(copy), "--results",
+            str(tmp_path / "results")]
+    assert _main(capsys, *args)[0] == 0
+    future = copy / "splits" / "test" / "future.npy"
+    stat = future.stat()
+    data = bytearray(future.read_bytes())
+    data[-3] ^= 0x40
+    with open(future, "r+b") as handle:  # in place: same inode, same size
+        handle.write(data)
+    os.utime(future, ns=(stat.st_atime_ns, stat.st_mtime_ns))
+    code, _, err = _main(capsys, *args, "--verify")
+    assert code == 1 and "future.npy: SHA-256 differs from the manifest" in err

@@ -73,6 +73,12 @@ CASES = [
     pytest.param(_with(means=lambda m: m.astype(np.int64)), None, "floating dtype", "int64",
                  id="integer-means"),
     pytest.param(lambda: "not a forecast", None, "Forecast", "str", id="wrong-type"),
+    pytest.param(_with(means=_set((1, 0, 2, 1), 1e200)), 101, "means within 1e+06 m",
+                 "1e+200 m", id="absurd-mean"),
+    pytest.param(_with(covariances=_set((2, 1, 0, 0, 0), 1e-150)), 102,
+                 "variances from 1e-12 to 1e+12 m²", "1e-150", id="absurd-small-variance"),
+    pytest.param(_with(covariances=_set((3, 2, 4, 1, 1), 1e20)), 103,
+                 "variances from 1e-12", "1e+20", id="absurd-large-variance"),
 ]
 
 
