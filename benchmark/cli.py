@@ -8,6 +8,7 @@ usage error, 130 when interrupted.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -129,46 +130,68 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def _run_jobs(jobs: list[Any], base: Any, args: argparse.Namespace) -> int:
-    """Several predictors or seeds: each job in a fresh process, so that none runs in the
-    memory and library state an earlier one left, and a plugin that exits, crashes or
-    raises cannot take the others down. A job whose required job failed is not run."""
+    """Several predictors or seeds. Without ``--scheduler`` each job runs in a fresh process,
+    one after the other, so that none runs in the memory and library state an earlier one
+    left; with it, jobs run on the Dask cluster as soon as the jobs they need are done. A
+    plugin that exits, crashes or raises cannot take the others down, and a job whose
+    required job failed is not run."""
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
     from benchmark import runner
     from benchmark.results import read_record
+    from benchmark.scaleout import open_executor
 
-    context = multiprocessing.get_context("spawn")
     outcome: dict[Any, str] = {}  # job -> "ok", "skipped", "failed" or "not run"
-    problems: list[str] = []
-    for job in jobs:
-        blocked = [need for need in job.needs if outcome.get(need) not in (None, "ok")]
-        if blocked:
-            outcome[job] = "not run"
-            why = f"{job.label} not run: it requires {blocked[0].label}, which " \
-                  f"{'was ' if outcome[blocked[0]] != 'failed' else ''}{outcome[blocked[0]]}"
-            problems.append(why)
-            print(f"pedbench: {why}", file=sys.stderr)
-            continue
-        cfg = replace(base, predictor=job.predictor, seed=job.seed)
-        with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
-            try:
-                status, detail = pool.submit(runner.run_job, cfg, args.debug).result()
-            except BrokenProcessPool:
-                status, detail = "error", runner.failure_sentence(
-                    job, None, "the process running it ended without a result")
+
+    def finish(job: Any, future: Future) -> None:
+        try:
+            status, detail = future.result()
+        except BrokenProcessPool:
+            status, detail = "error", runner.failure_sentence(
+                job, None, "the process running it ended without a result")
         if status == "skip":
             outcome[job] = "skipped"
             print(f"pedbench: skipping {job.label}: {detail}", file=sys.stderr)
         elif status == "error":
             outcome[job] = "failed"
-            problems.append(detail.splitlines()[-1] if not args.debug else detail)
             print(f"pedbench: error: {detail}", file=sys.stderr)
         else:
             outcome[job] = "ok"
             _print_run(read_record(Path(detail)), Path(detail), args)
-    print(runner.summary_line(outcome), file=sys.stderr)
+
+    def submit(executor: Any, job: Any) -> Future:
+        return executor.submit(runner.run_job, replace(base, predictor=job.predictor,
+                                                       seed=job.seed), args.debug)
+
+    pending, running = list(jobs), {}
+    context = multiprocessing.get_context("spawn")
+    with open_executor(args.scheduler, args.workers) if args.scheduler else \
+            contextlib.nullcontext() as cluster:
+        while pending or running:
+            for job in list(pending):
+                states = [outcome.get(need) for need in job.needs]
+                blocked = next((need for need, state in zip(job.needs, states, strict=True)
+                                if state not in (None, "ok")), None)
+                if blocked is not None:
+                    pending.remove(job)
+                    outcome[job] = "not run"
+                    why = "failed" if outcome[blocked] == "failed" else f"was {outcome[blocked]}"
+                    print(f"pedbench: {job.label} not run: it requires {blocked.label}, which "
+                          f"{why}", file=sys.stderr)
+                elif all(state == "ok" for state in states) and (cluster or not running):
+                    pending.remove(job)
+                    if cluster is not None:
+                        running[submit(cluster, job)] = job
+                        continue
+                    with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
+                        finish(job, submit(pool, job))
+            if running:
+                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                for future in done:
+                    finish(running.pop(future), future)
+    print(runner.summary_line({job: outcome[job] for job in jobs}), file=sys.stderr)
     return 1 if any(state in ("failed", "not run") for state in outcome.values()) else 0
 
 
@@ -514,6 +537,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train and score seeds 0 to N - 1 of each learned predictor, one "
                    "record each (default 1; --seed S instead runs the one seed S)")
     p.add_argument("--no-intervals", action="store_true", help="print values only")
+    _add_scheduler_flag(p, "predictor and seed (a seed waits for the same seed of what it "
+                        "requires)", "the dataset, the cache and --results")
+    p.add_argument("--workers", type=int, default=1,
+                   help="worker processes of --scheduler local (default 1)")
     p.add_argument("--verify", action="store_true",
                    help="hash every dataset file first (as 'pedbench verify'), which also "
                    "catches a file changed on disk after an earlier run checked it")

@@ -166,11 +166,14 @@ class Difference:
 
     @property
     def outcome(self) -> str:
-        """"a", "b" (which is better), "none" (no difference at Holm-adjusted 0.05) or
-        "no verdict" (fewer than MIN_PEDESTRIANS pedestrians)."""
+        """"a", "b" (which is better), "none" or "no verdict" (fewer than MIN_PEDESTRIANS
+        pedestrians). A side is better only where the Holm-adjusted p is below ALPHA and
+        the 95 % interval excludes 0: the p-value comes from the bootstrap's standard error
+        and the interval from its percentiles, and a skewed bootstrap can pass one and not
+        the other, so a verdict needs both."""
         if self.pedestrians < bootstrap.MIN_PEDESTRIANS:
             return "no verdict"
-        if not self.p_holm < bootstrap.ALPHA:
+        if not self.p_holm < bootstrap.ALPHA or self.ci95[0] <= 0.0 <= self.ci95[1]:
             return "none"
         lower_is_better = metrics.METRICS[self.metric].lower_is_better
         return "a" if (self.difference < 0) == lower_is_better else "b"

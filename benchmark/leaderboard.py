@@ -171,7 +171,7 @@ def _supported_best(blocks: list, columns: Sequence[tuple[str, str]]
                     tests.append((metric, leader.name, c, 1.0, 0))
                     continue
                 found = _paired(leader, other, metric, subset, horizon)
-                better = (found.difference < 0) == info.lower_is_better
+                better = (found.difference < 0) == info.lower_is_better and found.clear
                 tests.append((metric, leader.name, c, found.p if better else 1.0,
                               found.pedestrians))
     if not tests:
@@ -190,6 +190,7 @@ class _Pair:
     difference: float
     p: float
     pedestrians: int
+    clear: bool = True  # the 95 % interval excludes 0 (a verdict needs it, as in compare)
 
 
 def _paired(a: RunGroup, b: RunGroup, metric: str, subset: str, horizon: str) -> _Pair:
@@ -205,10 +206,12 @@ def _paired(a: RunGroup, b: RunGroup, metric: str, subset: str, horizon: str) ->
             np.stack([v.closest[ra] for v in va]),
             [np.asarray(v.weights[rb], np.float64) for v in vb],
             np.stack([v.closest[rb] for v in vb]), draws, draws.with_seeds(len(vb)))
-        return _Pair(found.difference, found.p, draws.pedestrians)
+        return _Pair(found.difference, found.p, draws.pedestrians,
+                     not found.low <= 0.0 <= found.high)
     (found,) = compare.compare(a, b, subsets=[subset], metric_names=[metric],
                                horizons=[float(horizon)])
-    return _Pair(found.difference, found.p, found.pedestrians)
+    return _Pair(found.difference, found.p, found.pedestrians,
+                 not found.ci95[0] <= 0.0 <= found.ci95[1])
 
 
 def _fmt(value: float | None, decimals: int) -> str:

@@ -303,3 +303,22 @@ def test_run_verify_catches_a_byte_changed_after_a_remembered_check(capsys, data
     os.utime(future, ns=(stat.st_atime_ns, stat.st_mtime_ns))
     code, _, err = _main(capsys, *args, "--verify")
     assert code == 1 and "future.npy: SHA-256 differs from the manifest" in err
+
+
+def test_seeds_on_a_dask_cluster_give_the_records_of_one_process(capsys, dataset, tmp_path,
+                                                                  monkeypatch):
+    """``--seeds 2 --scheduler local``: the jobs run on a LocalCluster, each seed's per-instance
+    values are byte for byte those of the run without a cluster."""
+    pytest.importorskip("distributed")
+    runs = {}
+    for how, extra in (("alone", []), ("dask", ["--scheduler", "local", "--workers", "2"])):
+        monkeypatch.setenv("PEDBENCH_HOME", str(tmp_path / how))
+        results = tmp_path / how / "results"
+        code, out, err = _main(capsys, "run", "--predictor", "dipa", "--seeds", "2",
+                               "--epochs", "1", "--dataset", str(dataset), "--results",
+                               str(results), *extra)
+        assert code == 0, err
+        assert "pedbench: ran 2 of 2" in err
+        runs[how] = {p.name: p.read_bytes() for p in (results / "tiny").glob("*.npz")}
+    assert sorted(runs["alone"]) == ["dipa.instances.npz", "dipa@seed-1.instances.npz"]
+    assert runs["alone"] == runs["dask"]

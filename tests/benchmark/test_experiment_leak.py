@@ -249,7 +249,7 @@ def test_compare_and_leaderboard_read_the_experiments_records(experiment, capsys
     assert main(["compare", "--dataset", str(experiment.dataset_path(variant)), "--results",
                  results, "--predictor", "app_pose", "--predictor", "dipa", "--subset",
                  "initiation", "--metric", "predRMS", "--horizon", "3", "--json"]) == 0
-    cli = json.loads(capsys.readouterr().out)
+    (cli,) = json.loads(capsys.readouterr().out)
     answer = json.loads((experiment.out / "answer.json").read_text())
     row = next(r for r in answer if r["dataset"] == variant.name and r["set"] == "initiation")
     assert row["differences"]["predRMS/3.0"]["difference"] == pytest.approx(cli["difference"])

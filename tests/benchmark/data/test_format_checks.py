@@ -313,7 +313,7 @@ def test_a_run_checks_the_test_split_before_training(ds, monkeypatch):
     """A damaged test file is found before any training time is spent."""
     flip(ds / "splits/test/future.npy", -1)
     trained = []
-    monkeypatch.setattr(runner, "trained", lambda *args: trained.append(1))
+    monkeypatch.setattr(runner, "checkpoint_for", lambda *args: trained.append(1))
     with pytest.raises(DatasetError, match="future.npy: contents differ"):
         runner.run(runner.RunConfig(predictor="cv", dataset=ds, results_dir=ds.parent / "r",
                                     progress=False))
