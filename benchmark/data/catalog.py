@@ -19,7 +19,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from benchmark import paths
-from benchmark.data.format import MANIFEST, Dataset, open_dataset
+from benchmark.data.format import FORMAT_VERSION, MANIFEST, Dataset, open_dataset
 from benchmark.errors import DatasetError
 
 #: Set in tests so nothing builds the (minutes-long) default dataset by accident.
@@ -76,18 +76,22 @@ def default_dataset(*, progress: bool = True) -> Dataset:
             if _current(target):  # another process built it while we waited
                 return open_dataset(target)
             print(f"pedbench: the cached default dataset {target} was made by another "
-                  "pedbench version (another synthetic world); replacing it with today's",
+                  "pedbench version (another synthetic world or dataset format); replacing it "
+                  "with today's",
                   file=sys.stderr)
             shutil.rmtree(target)
         return _build_default(target, progress=progress)
 
 
 def _current(target: Path) -> bool:
-    """Whether the cached default dataset was generated from today's default world (the
-    same knobs and generator version)."""
+    """Whether the cached default dataset is of today's format version and was generated
+    from today's default world (the same knobs and generator version)."""
     from benchmark.data.synthetic import DEFAULT_CONFIG  # late: a heavy import
 
-    source = json.loads((target / MANIFEST).read_text()).get("source") or {}
+    manifest = json.loads((target / MANIFEST).read_text())
+    if manifest.get("format_version") != FORMAT_VERSION:
+        return False
+    source = manifest.get("source") or {}
     return source.get("synthetic_config") == _as_json(DEFAULT_CONFIG.to_dict())
 
 

@@ -2,7 +2,8 @@
 
 A dataset is a folder::
 
-    manifest.json                 what it is, how it was built, counts, SHA-256 per file
+    manifest.json                 what it is, how it was built, counts, and per file the
+                                  SHA-256 of its bytes and of its content
     tracks.parquet                one row per track (at least ``track_id`` and ``split``)
     frames.parquet                one row per track step (at least ``track_id``)
     crops.npy                     uint8 (M, S, S, 3), read as a memory map (appearance data)
@@ -20,8 +21,27 @@ A dataset is a folder::
     skipped_images.csv            optional: file, reason of each source image the build
                                   skipped (written only when one was)
 
-The **fingerprint** is the SHA-256 of ``manifest.json``'s bytes. The manifest holds no
-creation time, so the same inputs and options always give the same fingerprint.
+The manifest lists every file twice over: ``sha256`` and ``bytes`` are about the bytes on
+disk (what loading and ``pedbench verify`` check), ``content_sha256`` is about what the file
+holds (:mod:`benchmark.data.content`): an array's canonical dtype, shape and little-endian
+C-order values, a table's column names, types and values, a JSON or CSV file's bytes.
+
+The **fingerprint** is a function of content only (DESIGN §5.3), so the same data built on
+any machine, by any supported numpy/pandas/pyarrow, into any folder, has one fingerprint:
+the SHA-256 of the canonical JSON (sorted keys, no spaces) of
+
+- every manifest field that describes the data: format and version, source, builder
+  options, rate, history and future lengths, horizons, crop size, keypoints, evaluation-set
+  definitions and counts (anything a builder adds enters too), and
+- the sorted (relative path, content hash) pairs of its files.
+
+It leaves out the manifest's ``name`` (:data:`UNFINGERPRINTED_FIELDS`): a builder derives
+it from the folder's name unless told one, and a label is no part of the data; records
+and checkpoints keep the name beside the fingerprint. It leaves out the byte hashes and
+sizes (a Parquet writer's version and compression change them, not the values) and holds
+no time. A manifest of another format version is refused with one sentence that says to
+rebuild (:func:`old_format_message`); the default dataset rebuilds itself
+(:mod:`benchmark.data.catalog`).
 
 A dataset's **name** is part of checkpoint and record paths, so it is always a valid name
 (:func:`benchmark.paths.check_name`). A builder names a dataset by :func:`dataset_name`: the
@@ -67,6 +87,7 @@ import pandas as pd
 
 from benchmark import paths
 from benchmark.data import verified
+from benchmark.data.content import file_hashes
 from benchmark.data.subsets import (
     MOTION_CHANGE_SEED,
     MOTION_CHANGE_THRESHOLD_M,
@@ -78,7 +99,10 @@ from benchmark.protocol import History, NDArrayF64, NDArrayI64
 from benchmark.results import EVALUATION_SETS
 
 FORMAT_NAME = "pedbench-dataset"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: Manifest fields left out of the fingerprint: the name (a label, often the folder's) and
+#: the file table, which enters as (path, content hash) pairs only.
+UNFINGERPRINTED_FIELDS = ("name", "files")
 MANIFEST = "manifest.json"
 CROPS = "crops.npy"
 KEYPOINTS = "keypoints.npy"
@@ -112,6 +136,26 @@ def hash_check(path: Path) -> verified.Check:
     after = os.stat(path)
     checked_ns = time.time_ns() if _identity(before) == _identity(after) else 0
     return verified.Check.of(digest, before, checked_ns)
+
+
+def hash_file(path: Path) -> tuple[verified.Check, str]:
+    """:func:`hash_check` of ``path`` and its content hash (:mod:`benchmark.data.content`),
+    from one read where the format allows."""
+    before = os.stat(path)
+    digest, content = file_hashes(path)
+    after = os.stat(path)
+    checked_ns = time.time_ns() if _identity(before) == _identity(after) else 0
+    return verified.Check.of(digest, before, checked_ns), content
+
+
+def fingerprint_of(manifest: Mapping[str, Any]) -> str:
+    """The dataset fingerprint (see the module docstring): SHA-256 of the canonical JSON of
+    the manifest's fields but :data:`UNFINGERPRINTED_FIELDS`, with each file's content hash."""
+    described = {k: v for k, v in manifest.items() if k not in UNFINGERPRINTED_FIELDS}
+    described["files"] = sorted((rel, entry["content_sha256"])
+                                for rel, entry in manifest["files"].items())
+    canonical = json.dumps(described, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(canonical.encode("utf-8")).hexdigest()
 
 
 def _identity(stat: os.stat_result) -> tuple[int, int, int, int]:
@@ -302,14 +346,14 @@ class DatasetWriter:
         stream.rows = rows
         with open(stream.path, "r+b") as handle:
             handle.write(stream._header())
-        self._hashes[stream.path.name] = _HASHER.submit(hash_check, stream.path)
+        self._hashes[stream.path.name] = _HASHER.submit(hash_file, stream.path)
 
     def seal_crops(self) -> None:
         """No more crops: close the crop files and start hashing them in the background."""
         for stream in (self._crops, self._keypoints):
             if stream is not None and not stream.handle.closed:
                 stream.close()
-                self._hashes[stream.path.name] = _HASHER.submit(hash_check, stream.path)
+                self._hashes[stream.path.name] = _HASHER.submit(hash_file, stream.path)
 
     def write_table(self, name: str, table: pd.DataFrame) -> None:
         """Write ``<name>.parquet`` (``tracks`` and ``frames`` are required)."""
@@ -469,9 +513,10 @@ class DatasetWriter:
             rel = path.relative_to(self.tmp_dir).as_posix()
             if rel != MANIFEST:
                 pending = self._hashes.get(rel)
-                check = pending.result() if pending is not None else hash_check(path)
+                check, content = pending.result() if pending is not None else hash_file(path)
                 self._checks[rel] = check
-                table[rel] = {"sha256": check.sha256, "bytes": path.stat().st_size}
+                table[rel] = {"sha256": check.sha256, "content_sha256": content,
+                              "bytes": path.stat().st_size}
         return table
 
     def _check_replaceable(self) -> None:
@@ -532,8 +577,8 @@ def amend_dataset(dataset: Dataset, arrays: Mapping[str, np.ndarray],
                 os.link(source / rel, tmp / rel)
         for rel, array in arrays.items():
             np.save(tmp / rel, np.ascontiguousarray(array))
-            checks[rel] = hash_check(tmp / rel)
-            manifest["files"][rel] = {"sha256": checks[rel].sha256,
+            checks[rel], content = hash_file(tmp / rel)
+            manifest["files"][rel] = {"sha256": checks[rel].sha256, "content_sha256": content,
                                       "bytes": (tmp / rel).stat().st_size}
         manifest["files"] = dict(sorted(manifest["files"].items()))
         manifest.update(changes)
@@ -679,13 +724,12 @@ class Dataset:
                 f"{path} is not a pedbench dataset: {MANIFEST} is missing "
                 "(build one with 'pedbench build' or 'pedbench synth')"
             )
-        raw = manifest_path.read_bytes()
-        self.fingerprint = hashlib.sha256(raw).hexdigest()
         try:
-            self.manifest: dict[str, Any] = json.loads(raw)
+            self.manifest: dict[str, Any] = json.loads(manifest_path.read_bytes())
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise DatasetError(f"{manifest_path}: not valid JSON ({exc}); rebuild it") from None
         self._check_manifest(manifest_path)
+        self.fingerprint = fingerprint_of(self.manifest)
         self._check_sizes()
         self._arrays: dict[tuple[str, str], np.ndarray] = {}
         self._hash_checked: set[str] = set()
@@ -695,10 +739,7 @@ class Dataset:
         if not isinstance(m, dict) or m.get("format") != FORMAT_NAME:
             raise DatasetError(f"{manifest_path}: not a {FORMAT_NAME} manifest")
         if m.get("format_version") != FORMAT_VERSION:
-            raise DatasetError(
-                f"{manifest_path}: format version {m.get('format_version')!r}, this pedbench "
-                f"reads version {FORMAT_VERSION}; rebuild the dataset"
-            )
+            raise DatasetError(old_format_message(self.path, m.get("format_version")))
         required = ("name", "rate_hz", "history_steps", "future_steps", "horizons_s", "counts",
                     "files", "crop_size", "keypoints")
         for key in required:
@@ -1066,8 +1107,13 @@ class Dataset:
                 problems.append(f"{path}: missing")
             elif path.stat().st_size != entry["bytes"]:
                 problems.append(f"{path}: {path.stat().st_size} bytes, expected {entry['bytes']}")
-            elif (check := hash_check(path)).sha256 != entry["sha256"]:
+            elif (hashed := self._hash_or_problem(path))[0] is None:
+                problems.append(f"{path}: {hashed[1]}")
+            elif (check := hashed[0]).sha256 != entry["sha256"]:
                 problems.append(f"{path}: SHA-256 differs from the manifest (corrupt or edited)")
+            elif hashed[1] != entry["content_sha256"]:
+                problems.append(f"{path}: content hash differs from the manifest (edited "
+                                "manifest), so the fingerprint does not describe this file")
             elif (problem := self._header_problem(rel)) is not None:
                 problems.append(f"{path}: {problem}")
             else:
@@ -1078,6 +1124,14 @@ class Dataset:
             if path.relative_to(self.path).as_posix() not in listed:
                 problems.append(f"{path}: not listed in the manifest (foreign file)")
         return problems
+
+    @staticmethod
+    def _hash_or_problem(path: Path) -> tuple[verified.Check | None, str]:
+        """(check, content hash) of ``path``, or (None, what made it unreadable)."""
+        try:
+            return hash_file(path)
+        except (DatasetError, OSError) as exc:
+            return None, str(exc).removeprefix(f"{path}: ")
 
     def _header_problem(self, rel: str) -> str | None:
         """What is wrong with the .npy header of ``rel`` against the manifest, if anything."""
@@ -1118,7 +1172,8 @@ def _manifest_problem(m: Mapping[str, Any]) -> str | None:
          + " and each evaluation set"),
         ("files", lambda v: isinstance(v, dict) and all(
             _is_file_entry(rel, e) for rel, e in v.items()),
-         "an object of relative path -> {sha256: 64 hex digits, bytes: a whole number}"),
+         "an object of relative path -> {sha256, content_sha256: 64 hex digits each, "
+         "bytes: a whole number}"),
         ("subsets", lambda v: isinstance(v, dict) and all(
             isinstance(k, str) and k.isidentifier() and isinstance(d, dict)
             for k, d in v.items()), "an object of evaluation-set name -> definition"),
@@ -1137,11 +1192,23 @@ def _is_file_entry(rel: Any, entry: Any) -> bool:
     if not isinstance(rel, str) or not isinstance(entry, dict):
         return False
     parts = rel.split("/")
-    digest, size = entry.get("sha256"), entry.get("bytes")
+    size = entry.get("bytes")
     return (rel != MANIFEST and "" not in parts and ".." not in parts and "." not in parts
-            and "\\" not in rel and isinstance(digest, str) and len(digest) == 64
-            and all(c in "0123456789abcdef" for c in digest)
+            and "\\" not in rel and _is_digest(entry.get("sha256"))
+            and _is_digest(entry.get("content_sha256"))
             and isinstance(size, int) and not isinstance(size, bool) and size >= 0)
+
+
+def _is_digest(value: Any) -> bool:
+    return (isinstance(value, str) and len(value) == 64
+            and all(c in "0123456789abcdef" for c in value))
+
+
+def old_format_message(path: Path, version: Any) -> str:
+    """The one sentence that refuses a dataset of another format version."""
+    return (f"{path} holds a dataset of format version {version!r} and this pedbench reads "
+            f"version {FORMAT_VERSION}; rebuild it with the 'pedbench build' command that made "
+            "it (the default dataset rebuilds itself when next used)")
 
 
 def open_dataset(path: Path | str) -> Dataset:

@@ -15,9 +15,18 @@ from benchmark import runner
 from benchmark.cli import main
 from benchmark.data import format as format_module
 from benchmark.data import verified
+from benchmark.data.content import file_hashes
 from benchmark.data.format import DatasetWriter, SplitArrays, open_dataset
 from benchmark.errors import DatasetError
 from tests.helpers import write_tiny_dataset
+
+
+def content_hash(path: Path) -> str:
+    """The content hash of a file, or its bytes' hash where it no longer has content."""
+    try:
+        return file_hashes(path)[1]
+    except DatasetError:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 @pytest.fixture()
@@ -31,7 +40,8 @@ def reseal(path: Path, **fields) -> None:
     manifest = json.loads((path / "manifest.json").read_text())
     for rel in manifest["files"]:
         data = (path / rel).read_bytes()
-        manifest["files"][rel] = {"sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)}
+        manifest["files"][rel] = {"sha256": hashlib.sha256(data).hexdigest(),
+                                  "content_sha256": content_hash(path / rel), "bytes": len(data)}
     manifest.update(fields)
     (path / "manifest.json").write_text(json.dumps(manifest))
 
