@@ -19,6 +19,7 @@ from benchmark.data.synthetic.body import box_size
 from benchmark.data.synthetic.config import SynthConfig
 from benchmark.data.synthetic.ego import GRID_DT_S
 from benchmark.data.synthetic.pedestrians import Pedestrian, annotated_sample_mask
+from benchmark.data.synthetic.quantum import quantise_m, quantise_quaternion
 from benchmark.data.synthetic.rig import yaw_quaternion
 from benchmark.data.synthetic.tables import attribute_token, category_token, link, make_token
 from benchmark.protocol import NDArrayF64
@@ -67,7 +68,7 @@ def annotate(
     yaw = np.interp(sample_times, grid, smooth_yaw)
     mask = annotated_sample_mask(sample_times, ego_at_samples, ped.centre_at(sample_times),
                                  config.annotation_range_m)
-    return Track(mask, centre + noise, yaw)
+    return Track(mask, quantise_m(centre + noise), yaw)
 
 
 def annotation_records(
@@ -75,7 +76,7 @@ def annotation_records(
     sample_times: NDArrayF64, ego_at_samples: NDArrayF64, token_prefix: tuple,
 ) -> list[dict[str, Any]]:
     """sample_annotation records of one instance, linked in time."""
-    w, length, h = box_size(ped.height)
+    w, length, h = (float(v) for v in quantise_m(box_size(ped.height)))
     speed = np.interp(sample_times, ped.grid, ped.speed)
     records = []
     for j in np.flatnonzero(track.mask):
@@ -88,9 +89,9 @@ def annotation_records(
             "instance_token": instance_token,
             "visibility_token": "4",
             "attribute_tokens": [attribute_token(moving)],
-            "translation": [x, y, h / 2],
+            "translation": [x, y, float(quantise_m(h / 2))],
             "size": [w, length, h],
-            "rotation": [float(v) for v in yaw_quaternion(track.yaw[j])],
+            "rotation": quantise_quaternion(yaw_quaternion(track.yaw[j])),
             "num_lidar_pts": max(1, int(LIDAR_POINTS_K * h * w / max(distance, 1.0) ** 2)),
             "num_radar_pts": 0,
         })

@@ -12,7 +12,7 @@ from benchmark.errors import PedbenchError
 
 BEHAVIOURS = ("standing", "walking", "turning", "stopping", "crossing", "initiation",
               "stop_and_go")
-GENERATOR_VERSION = 3
+GENERATOR_VERSION = 4
 
 
 class SynthConfigError(PedbenchError):

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from benchmark.data.synthetic import street
+from benchmark.data.synthetic.quantum import quantise_m
 from benchmark.protocol import NDArrayF64
 
 GRID_DT_S = 0.01
@@ -25,11 +26,12 @@ class EgoPath:
     yaw: NDArrayF64  # (G,) radians, unwrapped
 
     def at(self, times: NDArrayF64) -> tuple[NDArrayF64, NDArrayF64]:
-        """(N,) seconds -> ((N, 2) positions, metres; (N,) yaw, radians)."""
+        """(N,) seconds -> ((N, 2) positions, metres, to the position quantum; (N,) yaw,
+        radians)."""
         grid = self.t0 + GRID_DT_S * np.arange(len(self.yaw))
         x = np.interp(times, grid, self.xy[:, 0])
         y = np.interp(times, grid, self.xy[:, 1])
-        return np.stack([x, y], axis=-1), np.interp(times, grid, self.yaw)
+        return quantise_m(np.stack([x, y], axis=-1)), np.interp(times, grid, self.yaw)
 
 
 def speed_profile(

@@ -23,6 +23,7 @@ from benchmark.data.synthetic.behaviours import (
 from benchmark.data.synthetic.body import BodyState
 from benchmark.data.synthetic.config import SynthConfig
 from benchmark.data.synthetic.ego import GRID_DT_S, EgoPath
+from benchmark.data.synthetic.quantum import quantise_m
 from benchmark.protocol import NDArrayF64
 
 TRIES_PER_PEDESTRIAN = 40
@@ -82,10 +83,10 @@ class Pedestrian:
         return self.t0 + GRID_DT_S * np.arange(len(self.speed))
 
     def centre_at(self, times: NDArrayF64) -> NDArrayF64:
-        """(N,) seconds -> (N, 2) true centre, metres."""
+        """(N,) seconds -> (N, 2) true centre, metres, to the position quantum."""
         g = self.grid
-        return np.stack([np.interp(times, g, self.xy[:, 0]), np.interp(times, g, self.xy[:, 1])],
-                        axis=-1)
+        return quantise_m(np.stack([np.interp(times, g, self.xy[:, 0]),
+                                    np.interp(times, g, self.xy[:, 1])], axis=-1))
 
     def state_at(self, times: NDArrayF64) -> BodyState:
         """(N,) seconds -> body state at those times."""

@@ -210,7 +210,9 @@ def _shadow(image: Image, fig: Figure, f: float, camera_height_m: float) -> None
     centre = tuple(_fixed(np.array([cx - x0, cy - y0])).tolist())
     axes = (max(1, int(round(across * _SCALE))), max(1, int(round(along * _SCALE))))
     cv2.ellipse(overlay, centre, axes, 0, 0, 360, SHADOW, -1, cv2.LINE_AA, _SUBPIXEL_BITS)
-    cv2.addWeighted(overlay, 0.35, roi, 0.65, 0, dst=roi)
+    # In integers: OpenCV's float blend rounds differently on each SIMD path.
+    blend = (overlay.astype(np.uint16) * 35 + roi.astype(np.uint16) * 65 + 50) // 100
+    roi[:] = blend.astype(np.uint8)
 
 
 def draw_figure(image: Image, fig: Figure, f: float, camera_height_m: float) -> None:

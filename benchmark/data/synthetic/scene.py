@@ -21,6 +21,7 @@ from benchmark.data.synthetic.body import world_body
 from benchmark.data.synthetic.config import SynthConfig
 from benchmark.data.synthetic.ego import GRID_DT_S, EgoPath, make_ego_path
 from benchmark.data.synthetic.pedestrians import Look, Pedestrian, make_pedestrians
+from benchmark.data.synthetic.quantum import quantise_m, quantise_quaternion
 from benchmark.data.synthetic.render import (
     Figure,
     background,
@@ -99,8 +100,8 @@ def _calibrations(scene: _Scene, cameras: tuple[Camera, ...]) -> list[dict]:
     return [
         {"token": scene.token("calibrated_sensor", c.channel),
          "sensor_token": sensor_token(c.channel),
-         "translation": list(c.translation),
-         "rotation": [float(v) for v in c.rotation],
+         "translation": [float(v) for v in quantise_m(c.translation)],
+         "rotation": quantise_quaternion(c.rotation),
          "camera_intrinsic": c.intrinsic.tolist()}
         for c in cameras
     ]
@@ -176,7 +177,7 @@ def _channel_records(
     for n, ts in enumerate(times_us):
         folder = "samples" if is_key[n] else "sweeps"
         pose = {"token": scene.token("ego_pose", camera.channel, n), "timestamp": int(ts),
-                "rotation": [float(v) for v in yaw_quaternion(float(ego_yaw[n]))],
+                "rotation": quantise_quaternion(yaw_quaternion(float(ego_yaw[n]))),
                 "translation": [float(ego_xy[n, 0]), float(ego_xy[n, 1]), 0.0]}
         poses.append(pose)
         data.append({
