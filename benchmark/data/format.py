@@ -1107,17 +1107,17 @@ class Dataset:
                 problems.append(f"{path}: missing")
             elif path.stat().st_size != entry["bytes"]:
                 problems.append(f"{path}: {path.stat().st_size} bytes, expected {entry['bytes']}")
-            elif (hashed := self._hash_or_problem(path))[0] is None:
-                problems.append(f"{path}: {hashed[1]}")
-            elif (check := hashed[0]).sha256 != entry["sha256"]:
+            elif (hashed := self._hashes_for_verify(path))[0].sha256 != entry["sha256"]:
                 problems.append(f"{path}: SHA-256 differs from the manifest (corrupt or edited)")
+            elif isinstance(hashed[1], DatasetError):
+                problems.append(str(hashed[1]))
             elif hashed[1] != entry["content_sha256"]:
                 problems.append(f"{path}: content hash differs from the manifest (edited "
                                 "manifest), so the fingerprint does not describe this file")
             elif (problem := self._header_problem(rel)) is not None:
                 problems.append(f"{path}: {problem}")
             else:
-                passed[rel] = check
+                passed[rel] = hashed[0]
         verified.remember(self.path, passed)
         listed = set(self.manifest["files"]) | {MANIFEST}
         for path in sorted(p for p in self.path.rglob("*") if p.is_file()):
@@ -1126,12 +1126,13 @@ class Dataset:
         return problems
 
     @staticmethod
-    def _hash_or_problem(path: Path) -> tuple[verified.Check | None, str]:
-        """(check, content hash) of ``path``, or (None, what made it unreadable)."""
+    def _hashes_for_verify(path: Path) -> tuple[verified.Check, str | DatasetError]:
+        """(byte check, content hash) of ``path``; where its content cannot be read (a
+        damaged header), the byte check alone and the error in place of the content hash."""
         try:
             return hash_file(path)
-        except (DatasetError, OSError) as exc:
-            return None, str(exc).removeprefix(f"{path}: ")
+        except DatasetError as exc:
+            return hash_check(path), exc
 
     def _header_problem(self, rel: str) -> str | None:
         """What is wrong with the .npy header of ``rel`` against the manifest, if anything."""
