@@ -1,6 +1,7 @@
 """The ``pedbench`` command line: a small set of verbs over the harness.
 
-Errors a user can act on (:class:`benchmark.errors.PedbenchError`) are printed as one
+Errors a user can act on (:class:`benchmark.errors.PedbenchError`) and files the system
+refuses (:class:`OSError`: a full or read-only disk, a link loop) are printed as one
 sentence; ``--debug`` shows the traceback. Exit status: 0 on success, 1 on an error, 2 on a
 usage error, 130 when interrupted.
 """
@@ -665,6 +666,13 @@ def main(argv: list[str] | None = None) -> int:
         if args.debug:
             raise
         print(f"pedbench: error: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:  # the system refused a file: a full or read-only disk, a link loop
+        if args.debug:
+            raise
+        from benchmark.fileio import os_error_sentence
+
+        print(f"pedbench: error: {os_error_sentence(exc, action='use')}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         if not interrupted():  # raised by code, not by Ctrl-C: resuming cannot help

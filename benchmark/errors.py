@@ -20,3 +20,8 @@ class ResultError(PedbenchError):
 
 class SchedulerError(PedbenchError):
     """A scale-out scheduler cannot be used: Dask is missing or the cluster is unreachable."""
+
+
+class StorageError(PedbenchError):
+    """A file or folder cannot be written or read: the disk is full or read-only, a
+    permission is missing, or a symbolic link on the way loops."""

@@ -105,7 +105,7 @@ def folder_path(value: str | Path, what: str) -> Path:
     """``value`` as a folder path, refused (naming ``what``, e.g. ``--results``) when it, or
     the nearest existing path above it, is a file, so no work starts that must fail."""
     path = Path(value).expanduser()
-    nearest = _nearest_existing(path)
+    nearest = _nearest_existing(path, what)
     if not nearest.is_dir():
         where = "is a file" if nearest == path else f"lies under {nearest}, which is a file"
         raise PedbenchError(f"{what} {value} {where}; it must name a folder")
@@ -119,17 +119,28 @@ def file_path(value: str | Path, what: str) -> Path:
     if path.is_dir():
         raise PedbenchError(f"{what} {value} is a folder; name the file to write, "
                             f"e.g. {path / 'figure.png'}")
-    nearest = _nearest_existing(path.parent)
+    nearest = _nearest_existing(path.parent, what)
     if not nearest.is_dir():
         raise PedbenchError(f"{what} {value} lies under {nearest}, which is a file, not a "
                             "folder")
     return path
 
 
-def _nearest_existing(path: Path) -> Path:
+def _nearest_existing(path: Path, what: str) -> Path:
+    """The nearest of ``path`` and the folders above it that exists; a symbolic link on the
+    way that leads nowhere (a loop, a missing target) is refused, naming ``what``."""
     for candidate in (path, *path.parents):
-        if candidate.exists():
-            return candidate
+        try:
+            if candidate.exists():
+                return candidate
+            broken = candidate.is_symlink()
+        except OSError as exc:  # e.g. a folder on the way that may not be read
+            raise PedbenchError(f"{what} {path}: {candidate} cannot be read "
+                                f"({exc.strerror}); choose a folder you may use") from None
+        if broken:
+            raise PedbenchError(f"{what} {path}: {candidate} is a symbolic link that leads "
+                                "nowhere (a link loop or a missing target); remove or fix "
+                                "the link")
     return Path(path.anchor or ".")
 
 
