@@ -19,6 +19,13 @@ training never costs the checkpoint that was there:
 - ``pedbench-checkpoint.json`` (the key plus the SHA-256 of every saved file) is written
   after ``save`` succeeds and marks the checkpoint complete.
 
+One process at a time loads, trains or replaces a checkpoint: ``.<predictor>.lock`` beside
+the folder (:mod:`benchmark.locking`) is held throughout, so a second ``pedbench run`` of the
+same setting says which process is training it, waits, and then loads its checkpoint; a
+training folder found without a holder is an interrupted training and resumes. The swap is
+recoverable after a kill and refused while the checkpoint folder holds files other than the
+saved ones ``pedbench-checkpoint.json`` lists (:mod:`benchmark.replacing`).
+
 The seed is checked before any folder is touched, and every folder is proven to lie inside
 ``$PEDBENCH_HOME/checkpoints`` (resolved, so that folder may be a symlink) before it is
 created, removed or renamed (:func:`benchmark.paths.inside`).
@@ -29,17 +36,15 @@ from __future__ import annotations
 import hashlib
 import inspect
 import json
-import os
 import shutil
 import sys
 import time
-import uuid
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmark import paths
+from benchmark import locking, paths, replacing
 from benchmark.data.format import Dataset
 from benchmark.errors import PedbenchError
 from benchmark.fileio import sha256_file, write_json_atomic
@@ -119,15 +124,31 @@ def _read(path: Path) -> dict | None:
         return None
 
 
+def _saved_files(directory: Path) -> list[str]:
+    """The relative paths of a checkpoint's saved files (not its two pedbench files)."""
+    return sorted(rel for p in directory.rglob("*") if p.is_file()
+                  if (rel := p.relative_to(directory).as_posix()) not in (TRAINING_KEY, COMPLETE))
+
+
 def _files_digest(directory: Path) -> str:
     """SHA-256 over the sorted (name, file hash) pairs of a checkpoint's saved files."""
     digest = hashlib.sha256()
-    for path in sorted(p for p in directory.rglob("*") if p.is_file()):
-        rel = path.relative_to(directory).as_posix()
-        if rel in (TRAINING_KEY, COMPLETE):
-            continue
-        digest.update(f"{rel}\0{sha256_file(path)}\n".encode())
+    for rel in _saved_files(directory):
+        digest.update(f"{rel}\0{sha256_file(directory / rel)}\n".encode())
     return digest.hexdigest()
+
+
+def _written(directory: Path) -> list[str] | None:
+    """The files pedbench wrote in the checkpoint folder ``directory``: its two pedbench
+    files and the saved files its completion record lists (every file there, for a record
+    that lists none); None when it holds no completion record, so no checkpoint at all."""
+    complete = _read(directory / COMPLETE)
+    if not isinstance(complete, dict):
+        return None
+    files = complete.get("files")
+    if not isinstance(files, list):
+        files = _saved_files(directory)
+    return [TRAINING_KEY, COMPLETE, *(f for f in files if isinstance(f, str))]
 
 
 def ensure_trained(
@@ -161,12 +182,31 @@ def ensure_trained(
     variant = variant_name(key["predictor"]["config"], seed, default_config)
     directory = checkpoint_dir(dataset, plugin.name, variant)
     staging = training_dir(directory)
+
+    def busy(holder: str) -> None:
+        log(f"pedbench: process {holder} is training {plugin.name} on {dataset.name} into "
+            f"{directory}; waiting for it to finish")
+
+    with locking.hold(lock_path(directory), busy=busy):
+        replacing.recover(directory)
+        return _load_or_train(dataset, plugin, predictor, key, directory, staging, seed=seed,
+                              progress=progress, retrain=retrain, log=log, required=required,
+                              accepted=accepted)
+
+
+def _load_or_train(dataset: Dataset, plugin: PluginInfo, predictor: Any, key: dict,
+                   directory: Path, staging: Path, *, seed: int, progress: bool, retrain: bool,
+                   log, required: Mapping[str, CheckpointState],
+                   accepted: Mapping[str, inspect.Parameter]) -> CheckpointState:
+    """:func:`ensure_trained` once it holds the checkpoint's lock."""
     if not retrain:
         if _is_complete(directory, key, plugin, log):
             return _load(predictor, directory)
         if _is_complete(staging, key, plugin, log):  # trained, but the swap was interrupted
             _replace(directory, staging)
             return _load(predictor, directory)
+    if directory.exists():  # refused now, not after the training it would waste
+        replacing.check_foreign(directory, _written(directory), "checkpoint folder")
     if retrain or _read(staging / TRAINING_KEY) != key:
         if staging.exists():
             shutil.rmtree(staging)
@@ -188,7 +228,8 @@ def ensure_trained(
     predictor.save(staging)
     train_s = time.perf_counter() - started
     digest = _files_digest(staging)
-    write_json_atomic(staging / COMPLETE, {"key": key, "sha256": digest, "train_s": train_s})
+    write_json_atomic(staging / COMPLETE, {"key": key, "sha256": digest, "train_s": train_s,
+                                           "files": _saved_files(staging)})
     _replace(directory, staging)
     return CheckpointState(directory, digest, True, train_s)
 
@@ -210,15 +251,19 @@ def _load(predictor: Any, directory: Path) -> CheckpointState:
 
 
 def _replace(directory: Path, successor: Path) -> None:
-    """Put the complete checkpoint ``successor`` in place of ``directory`` by renames."""
+    """Put the complete checkpoint ``successor`` in place of ``directory`` by renames that
+    survive a kill, refused while ``directory`` holds files pedbench did not write
+    (:func:`benchmark.replacing.replace_folder`)."""
     root = paths.checkpoints_dir()
     for path, what in ((directory, "checkpoint folder"), (successor, "training folder")):
         paths.inside(root, path, what)  # again: links may have changed while it trained
-    old = directory.with_name(f".{directory.name}.old-{uuid.uuid4().hex}")
-    if directory.exists():
-        os.replace(directory, old)
-    os.replace(successor, directory)
-    shutil.rmtree(old, ignore_errors=True)
+    replacing.replace_folder(directory, successor, written=_written, what="checkpoint folder")
+
+
+def lock_path(directory: Path) -> Path:
+    """The lock held while the checkpoint ``directory`` is loaded, trained or replaced."""
+    lock = directory.with_name(f".{directory.name}.lock")
+    return paths.inside(paths.checkpoints_dir(), lock, "checkpoint lock")
 
 
 def require_trainable(predictor: object, name: str) -> None:

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 
 import pytest
 
@@ -174,3 +177,96 @@ def test_a_link_out_of_the_checkpoints_folder_is_refused_before_training(dataset
                                             r"\(it resolves to .*outside/fake\)"):
         _train(dataset, predictor)
     assert predictor.fits == [] and list(outside.iterdir()) == []
+
+
+# --- two processes training one checkpoint ----------------------------------------------------
+
+#: Trains the fake predictor slowly (argv: dataset folder, seconds) and prints each log line
+#: and then whether it trained.
+_SLOW_TRAINING = """
+import sys, time
+from benchmark import checkpoints
+from benchmark.data.format import open_dataset
+from tests.benchmark.test_runner import PLUGIN, Fake
+
+class Slow(Fake):
+    def fit(self, train, val, *, seed, progress, workdir=None):
+        print("fitting", flush=True)
+        time.sleep(float(sys.argv[2]))
+        super().fit(train, val, seed=seed, progress=progress, workdir=workdir)
+
+predictor = Slow(offset=0.5)
+state = checkpoints.ensure_trained(open_dataset(sys.argv[1]), PLUGIN, predictor, progress=False,
+                                   log=lambda message: print(message, flush=True))
+print("trained now" if state.trained_now else f"loaded offset {predictor.offset}", flush=True)
+"""
+
+
+def _start_training(dataset, seconds):
+    return subprocess.Popen([sys.executable, "-c", _SLOW_TRAINING, str(dataset.path),
+                             str(seconds)], env={**os.environ, "PYTHONPATH": os.getcwd()},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+@pytest.mark.parametrize("apart", [True, False], ids=["started-apart", "started-together"])
+def test_a_second_process_waits_for_the_training_and_loads_its_checkpoint(dataset, apart):
+    first = _start_training(dataset, 3.0)
+    if apart:  # the first is inside fit, its training folder half made
+        assert first.stdout.readline().startswith("pedbench: training fake")
+        assert first.stdout.readline() == "fitting\n"
+    second = _start_training(dataset, 3.0)
+    outputs = [process.communicate(timeout=60) for process in (first, second)]
+    assert [p.returncode for p in (first, second)] == [0, 0], outputs
+    logs = [out.splitlines() for out, _ in outputs]
+    trained = [lines for lines in logs if lines[-1] == "trained now"]
+    waited = [lines for lines in logs if lines[-1] == "loaded offset 0.5"]
+    assert len(trained) == len(waited) == 1, logs
+    holder = (first if trained[0] is logs[0] else second).pid
+    directory = checkpoints.checkpoint_dir(dataset, "fake")
+    assert waited[0] == [f"pedbench: process {holder} is training fake on tiny into "
+                         f"{directory}; waiting for it to finish", "loaded offset 0.5"]
+    assert not any("resuming" in line for lines in logs for line in lines)
+    assert sorted(p.name for p in directory.parent.iterdir()) == ["fake"]
+
+
+# --- replacing a checkpoint: recoverable, and never deleting a user's files -----------------
+
+
+def test_a_file_the_user_put_in_a_checkpoint_folder_is_named_and_never_deleted(dataset,
+                                                                                trained):
+    directory, before = trained
+    (directory / "my-notes.txt").write_text("keep me")
+    predictor = Fake(offset=0.25)  # another config: the folder would be replaced
+    with pytest.raises(PedbenchError, match=r"checkpoint folder .*/fake holds 1 file\(s\) "
+                                            r"pedbench did not write there \(my-notes.txt\)"):
+        _train(dataset, predictor)
+    assert predictor.fits == []  # refused before training, not after
+    assert _snapshot(directory) == {**before, "my-notes.txt": b"keep me"}
+
+
+def test_a_kill_between_the_two_renames_is_finished_by_the_next_run(dataset, trained):
+    from benchmark import replacing
+
+    directory, _ = trained
+    _train(dataset, Fake(offset=0.25), retrain=True)  # the successor to put in place
+    staging = checkpoints.training_dir(directory)
+    directory.rename(staging)
+    old = directory.with_name(f".{directory.name}.old-0123")
+    old.mkdir()
+    (old / "model.json").write_text('{"offset": 0.5}')
+    replacing.journal_path(directory).write_text(
+        json.dumps({"successor": staging.name, "old": old.name}))
+    predictor = Fake(offset=0.25)
+    state = _train(dataset, predictor)
+    assert not state.trained_now and predictor.fits == [] and predictor.offset == 0.25
+    assert sorted(p.name for p in directory.parent.iterdir()) == ["fake"]
+
+
+def test_an_old_copy_left_by_a_kill_after_the_swap_is_removed(dataset, trained):
+    directory, before = trained
+    old = directory.with_name(f".{directory.name}.old-4567")
+    old.mkdir()
+    (old / "model.json").write_text("86 MB of an old checkpoint")
+    assert not _train(dataset, Fake(offset=0.5)).trained_now
+    assert sorted(p.name for p in directory.parent.iterdir()) == ["fake"]
+    assert _snapshot(directory) == before
