@@ -18,8 +18,8 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
-from benchmark import paths
-from benchmark.data.format import MANIFEST, Dataset, open_dataset
+from benchmark import paths, replacing
+from benchmark.data.format import MANIFEST, Dataset, check_replaceable, open_dataset
 from benchmark.errors import DatasetError
 
 #: Set in tests so nothing builds the (minutes-long) default dataset by accident.
@@ -38,9 +38,12 @@ def resolve_dataset(spec: str | Path | None, *, progress: bool = True) -> Datase
     if spec is None or str(spec) == paths.DEFAULT_DATASET:
         return default_dataset(progress=progress)
     path = Path(spec).expanduser()
+    replacing.recover(path)  # a kill while it was replaced leaves it under another name
     if path.is_dir():
         return open_dataset(path)
     cached = paths.datasets_dir() / str(spec)
+    if os.sep not in str(spec):
+        replacing.recover(cached)
     if os.sep not in str(spec) and cached.is_dir():
         return open_dataset(cached)
     available = ", ".join(cached_datasets()) or "none"
@@ -64,6 +67,7 @@ def _lock(path: Path):
 def default_dataset(*, progress: bool = True) -> Dataset:
     """The embedded synthetic dataset, generated and built on first use."""
     target = paths.datasets_dir() / paths.DEFAULT_DATASET
+    replacing.recover(target)
     if (target / MANIFEST).is_file() and _current(target):
         return open_dataset(target)
     if os.environ.get(NO_DEFAULT_BUILD_ENV):
@@ -78,6 +82,7 @@ def default_dataset(*, progress: bool = True) -> Dataset:
             print(f"pedbench: the cached default dataset {target} was made by another "
                   "pedbench version (another synthetic world); replacing it with today's",
                   file=sys.stderr)
+            check_replaceable(target)  # never deletes what pedbench did not write there
             shutil.rmtree(target)
         return _build_default(target, progress=progress)
 

@@ -32,7 +32,10 @@ a pedbench without this rule) is read under the name derived from it the same wa
 dataset opens, trains and records without a rebuild.
 
 Writing goes to a hidden sibling folder that is renamed into place only when complete, so a
-failed or interrupted write never leaves a half-written dataset under the final name.
+failed or interrupted write never leaves a half-written dataset under the final name. The
+swap is journaled, so a kill between its two renames is finished by the next open or build,
+and a dataset folder holding files pedbench did not write is never replaced
+(:mod:`benchmark.replacing`).
 
 Reading trusts nothing it has not checked: the manifest's fields (types and ranges), each
 file's size on opening, and each file's SHA-256 before it is first read, so no run scores
@@ -65,7 +68,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from benchmark import paths
+from benchmark import paths, replacing
 from benchmark.data import verified
 from benchmark.data.subsets import (
     MOTION_CHANGE_SEED,
@@ -120,13 +123,29 @@ def _identity(stat: os.stat_result) -> tuple[int, int, int, int]:
 
 def check_replaceable(out: Path) -> None:
     """Refuse to write a dataset at ``out`` when something other than a dataset (or an empty
-    folder) is there, e.g. ``--out`` pointing at the sources; builders call it first."""
+    folder) is there, e.g. ``--out`` pointing at the sources, or a dataset folder that holds
+    files pedbench did not write (a replacement would delete them); builders call it first.
+    An interrupted replacement of ``out`` is finished first (:mod:`benchmark.replacing`)."""
     out = Path(out)
+    replacing.recover(out)
     if out.exists() and not (out / MANIFEST).is_file() and (
         not out.is_dir() or any(out.iterdir())
     ):
         what = "a folder that is not a pedbench dataset" if out.is_dir() else "a file"
         raise DatasetError(f"{out} exists and is {what}; choose another --out or remove it")
+    if out.is_dir():
+        replacing.check_foreign(out, _written(out), "dataset folder", DatasetError)
+
+
+def _written(folder: Path) -> list[str] | None:
+    """The files pedbench wrote in the dataset folder ``folder``: its manifest and the files
+    the manifest lists; None when it has no readable manifest (pedbench wrote nothing)."""
+    try:
+        files = json.loads((folder / MANIFEST).read_text("utf-8"))["files"]
+    except (OSError, ValueError, TypeError, KeyError):
+        return None
+    return [MANIFEST, *(rel for rel in files if isinstance(rel, str))] \
+        if isinstance(files, dict) else None
 
 
 class _GrowingNpy:
@@ -480,13 +499,8 @@ class DatasetWriter:
 
     def _move_into_place(self) -> None:
         self._check_replaceable()
-        old = None
-        if self.out_dir.exists():
-            old = self.out_dir.with_name(f".{self.out_dir.name}.old-{uuid.uuid4().hex}")
-            os.replace(self.out_dir, old)
-        os.replace(self.tmp_dir, self.out_dir)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        replacing.replace_folder(self.out_dir, self.tmp_dir, written=_written,
+                                 what="dataset folder", error=DatasetError)
 
 
 def claim_work_folder(work: Path, key: Mapping[str, Any], key_file: str = "key.json") -> Path:
@@ -513,7 +527,9 @@ def amend_dataset(dataset: Dataset, arrays: Mapping[str, np.ndarray],
     put in place of the original atomically (a new fingerprint; nothing is half-written).
 
     The copy is a sibling folder of hard links to the unchanged files, so no large file is
-    copied; a failure before the final rename leaves the original untouched.
+    copied; a failure before the final rename leaves the original untouched, a kill between
+    the renames is finished by the next open (:mod:`benchmark.replacing`), and a dataset
+    folder holding files pedbench did not write is refused before anything is written.
 
     Args:
         dataset: the dataset to amend.
@@ -521,6 +537,7 @@ def amend_dataset(dataset: Dataset, arrays: Mapping[str, np.ndarray],
         changes: top-level manifest fields to set.
     """
     source = dataset.path
+    check_replaceable(source)
     tmp = source.with_name(f".{source.name}.partial-{uuid.uuid4().hex}")
     tmp.mkdir()
     checks = {}
@@ -538,10 +555,8 @@ def amend_dataset(dataset: Dataset, arrays: Mapping[str, np.ndarray],
         manifest["files"] = dict(sorted(manifest["files"].items()))
         manifest.update(changes)
         write_json_atomic(tmp / MANIFEST, manifest)
-        old = source.with_name(f".{source.name}.old-{uuid.uuid4().hex}")
-        os.replace(source, old)
-        os.replace(tmp, source)
-        shutil.rmtree(old, ignore_errors=True)
+        replacing.replace_folder(source, tmp, written=_written, what="dataset folder",
+                                 error=DatasetError)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     verified.remember(source, checks)
@@ -1145,7 +1160,10 @@ def _is_file_entry(rel: Any, entry: Any) -> bool:
 
 
 def open_dataset(path: Path | str) -> Dataset:
+    """The dataset at ``path``, once an interrupted replacement of it is finished or rolled
+    back and old copies left by one are removed (:func:`benchmark.replacing.recover`)."""
     path = Path(path)
+    replacing.recover(path)
     if not path.is_dir():
         raise DatasetError(f"{path}: no such dataset folder")
     return Dataset(path)

@@ -9,7 +9,8 @@ output does not depend on how the rows are split or on its threads, so neither d
 dataset. When every
 row is done, ``keypoints.npy`` and the manifest's ``keypoints`` entry (backend, version,
 crops without a person) are put in place atomically, which gives the dataset a new
-fingerprint; then the work folder is removed.
+fingerprint; then the work folder is removed. A dataset folder holding files pedbench did
+not write is refused before any work, since the replacement would delete them.
 """
 
 from __future__ import annotations
@@ -22,7 +23,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from benchmark.data.format import CROPS, KEYPOINTS, Dataset, amend_dataset, claim_work_folder
+from benchmark.data.format import (
+    CROPS,
+    KEYPOINTS,
+    Dataset,
+    amend_dataset,
+    check_replaceable,
+    claim_work_folder,
+)
 from benchmark.pose import NUM_KEYPOINTS, PoseError, check_backend
 from benchmark.scaleout import check_workers, open_executor, slots, worker_count, worker_death
 
@@ -47,6 +55,7 @@ def add_keypoints(dataset: Dataset, backend: str, *, dataroot: Path | None = Non
     """
     check_backend(backend)
     check_workers(workers)
+    check_replaceable(dataset.path)  # refused before the estimation, not after it
     if not dataset.has_crops:
         raise PoseError(f"dataset {dataset.name!r} has no image crops, so it can have no "
                         "keypoints (ETH/UCY has trajectories only)")
