@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from dataclasses import replace
@@ -446,14 +447,53 @@ def _seed_count(text: str) -> int:
     return value
 
 
+def _whole(low: int, high: int | None = None):
+    """An argparse type: a whole number from ``low`` (to ``high``), so a value out of range
+    is a usage error before any work."""
+    span = f"from {low} to {high}" if high is not None else f"of at least {low}"
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or value < low or (high is not None and value > high):
+            raise argparse.ArgumentTypeError(f"expected a whole number {span}, got {text!r}")
+        return value
+
+    return parse
+
+
+def _amount(low: float, high: float | None = None, *, above: bool = False):
+    """An argparse type: a finite number at least (``above``: more than) ``low``, at most
+    ``high``."""
+    span = f"{'above' if above else 'at least'} {low:g}" + \
+        (f" and at most {high:g}" if high is not None else "")
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not (math.isfinite(value) and (value > low if above else value >= low)
+                and (high is None or value <= high)):
+            raise argparse.ArgumentTypeError(f"expected a number {span}, got {text!r}")
+        return value
+
+    return parse
+
+
 def _frame_step(text: str) -> int | None:
     if text == "any":
         return None
     try:
-        return int(text)
+        value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number or 'any', got {text!r}") \
-            from None
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number of at least 1 or 'any', "
+                                         f"got {text!r}")
+    return value
 
 
 def _add_scheduler_flag(p: argparse.ArgumentParser, task: str, shared: str) -> None:
@@ -570,17 +610,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("synth", help="write a synthetic nuScenes-format dataroot")
     p.add_argument("--out", required=True)
-    p.add_argument("--scenes", type=int)
-    p.add_argument("--seed", type=int)
-    p.add_argument("--smoothing", type=float, metavar="SECONDS",
+    p.add_argument("--scenes", type=_whole(1))
+    p.add_argument("--seed", type=_seed)
+    p.add_argument("--smoothing", type=_amount(0), metavar="SECONDS",
                    help="retrospective smoothing window of the annotations")
-    p.add_argument("--cue-lead", type=float, metavar="SECONDS",
+    p.add_argument("--cue-lead", type=_amount(0), metavar="SECONDS",
                    help="body cue lead before motion initiation")
-    p.add_argument("--position-noise", type=float, metavar="METRES")
-    p.add_argument("--keyframe-hz", type=float)
-    p.add_argument("--pedestrians", type=int, help="pedestrians per scene")
+    p.add_argument("--position-noise", type=_amount(0), metavar="METRES")
+    p.add_argument("--keyframe-hz", type=_amount(0, above=True))
+    p.add_argument("--pedestrians", type=_whole(1), help="pedestrians per scene")
     p.add_argument("--image-size", metavar="WxH")
-    p.add_argument("--workers", type=int, default=max(1, os.cpu_count() or 1))
+    p.add_argument("--workers", type=_whole(1), default=max(1, os.cpu_count() or 1))
     _add_global_flags(p)
     p.set_defaults(func=cmd_synth)
 
@@ -592,22 +632,22 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", required=True)
     b.add_argument("--anchor", default="all", choices=["all", "keyframe"],
                    help="keyframe: the causal variant (t0 only at keyframes)")
-    b.add_argument("--stride", type=int, default=1, help="steps between instances")
-    b.add_argument("--crop-size", type=int, default=96,
+    b.add_argument("--stride", type=_whole(1), default=1, help="steps between instances")
+    b.add_argument("--crop-size", type=_whole(8, 512), default=96,
                    help="side of the stored square crops, 8 to 512 pixels (default 96)")
-    b.add_argument("--workers", type=int, default=max(1, min(os.cpu_count() or 1, 8)),
+    b.add_argument("--workers", type=_whole(1), default=max(1, min(os.cpu_count() or 1, 8)),
                    help="processes that decode and cut scenes (default: the cores, at most 8; "
                    "never more than the cores or the scenes); the dataset is identical for any "
                    "number")
     _add_scheduler_flag(b, "scene", "--dataroot and --out")
     b.add_argument("--name", help="dataset name of letters, digits, _ . + - (default: the "
                    "output folder's name made one: 'my set' gives 'my-set')")
-    b.add_argument("--seed", type=int, default=0, help="seed of the train/val division")
-    b.add_argument("--min-box-height-px", type=float,
+    b.add_argument("--seed", type=_seed, default=0, help="seed of the train/val division")
+    b.add_argument("--min-box-height-px", type=_amount(0),
                    help="smallest kept box height at 900 px image height (default 20)")
-    b.add_argument("--min-inside-fraction", type=float,
+    b.add_argument("--min-inside-fraction", type=_amount(0, 1),
                    help="least share of the box area on the image (default 0.5)")
-    b.add_argument("--min-depth-m", type=float,
+    b.add_argument("--min-depth-m", type=_amount(0),
                    help="every box corner at least this far in front of the camera (default 0.1)")
     b.add_argument("--pose", choices=POSE_BACKENDS,
                    help="fill keypoints.npy with this pose backend (oracle: the synthetic "
@@ -619,7 +659,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--scene", required=True,
                    choices=["eth", "hotel", "univ", "zara1", "zara2", "all"])
     b.add_argument("--out", required=True, help="dataset folder (with --scene all: a parent)")
-    b.add_argument("--min-pedestrians", type=int, default=2,
+    b.add_argument("--min-pedestrians", type=_whole(1), default=2,
                    help="complete pedestrians a window needs (Social-GAN: 2; 1 keeps all)")
     b.add_argument("--frame-step", default=10, type=_frame_step, metavar="N|any",
                    help="frame-id spacing required inside a track (default 10); 'any' slides "
@@ -638,7 +678,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pose", required=True, choices=POSE_BACKENDS)
     p.add_argument("--dataroot", help="the synthetic dataroot the dataset was built from "
                    "(oracle; default for the embedded dataset)")
-    p.add_argument("--workers", type=int, default=1,
+    p.add_argument("--workers", type=_whole(1), default=1,
                    help="processes that estimate chunks of crops (blazepose; default 1: this "
                    "process); the keypoints are identical for any number")
     _add_scheduler_flag(p, "chunk of crops (blazepose)", "the dataset")

@@ -134,6 +134,7 @@ def build(
         dataroot, out = dataroot.absolute(), out.absolute()
     check_replaceable(out)
     name = dataset_name(out, name)
+    _check_seed(seed)
     settings = _settings(anchor, stride, crop_size, workers, thresholds)
     if pose_backend is not None:
         _check_pose(pose_backend, dataroot, version)
@@ -216,6 +217,14 @@ def _scene_count(dataroot: Path, version: str) -> int | None:
     except DatasetError:
         return None
     return sum(scene_role(str(name)) is not None for name in names)
+
+
+def _check_seed(seed: object) -> None:
+    """Refuse a division seed that is not a whole number from 0 to 2**32 - 1 before any scene
+    is cut (the division draws with it only at the end)."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= 2**32 - 1:
+        raise DatasetError(f"the seed of the train/val division must be a whole number from 0 "
+                           f"to {2**32 - 1}, got {seed!r}")
 
 
 def _settings(anchor: str, stride: int, crop_size: int, workers: int,
