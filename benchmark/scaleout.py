@@ -14,7 +14,10 @@ caller submits the same tasks (one per scene, chunk or variant) whatever runs th
   ``workers`` single-threaded worker processes, which ignore Ctrl-C (so does this process
   for the second they take to start) and end when this process dies.
 - ``scheduler=ADDRESS`` (``tcp://host:8786``): the Dask cluster there; ``workers`` is not
-  used, the cluster has its own.
+  used, the cluster has its own. The address is first asked who it is, within
+  :data:`CONNECT_TIMEOUT_S` seconds (``$PEDBENCH_SCHEDULER_TIMEOUT_S``), so a closed port,
+  an unroutable address or a service that is not a Dask scheduler is one sentence, never a
+  hang.
 
 On Dask, Ctrl-C or an error cancels the tasks not finished and closes the client (and a
 local cluster with its running tasks); a task whose worker dies is run again elsewhere, up
@@ -26,7 +29,9 @@ named.
 
 from __future__ import annotations
 
+import asyncio
 import ctypes
+import math
 import os
 import signal
 import sys
@@ -45,8 +50,10 @@ __all__ = ["LOCAL", "check_workers", "open_executor", "slots", "worker_count", "
 
 #: The ``scheduler`` value that starts a Dask cluster on this machine.
 LOCAL = "local"
-#: Seconds to wait for a Dask scheduler named by address.
+#: Seconds to wait for a Dask scheduler named by address (:func:`connect_timeout_s`).
 CONNECT_TIMEOUT_S = 10
+#: The environment variable that sets another wait, in seconds.
+TIMEOUT_ENV = "PEDBENCH_SCHEDULER_TIMEOUT_S"
 
 
 @contextmanager
@@ -252,13 +259,60 @@ def _dask_client(scheduler: str, workers: int) -> Iterator[Any]:
         finally:
             cluster.close()
         return
+    timeout_s = connect_timeout_s()
+    _check_scheduler(distributed, scheduler, timeout_s)
     try:
-        client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT_S)
+        client = distributed.Client(scheduler, timeout=timeout_s)
     except (OSError, ValueError, TypeError) as exc:
         raise SchedulerError(f"cannot reach the Dask scheduler at --scheduler {scheduler} "
                              f"({exc}); start one (dask scheduler) or check the address") from None
     with client:
         yield client
+
+
+def connect_timeout_s() -> float:
+    """Seconds to wait for a Dask scheduler named by address: ``$PEDBENCH_SCHEDULER_TIMEOUT_S``
+    when set to a positive number, else :data:`CONNECT_TIMEOUT_S`."""
+    try:
+        value = float(os.environ.get(TIMEOUT_ENV, CONNECT_TIMEOUT_S))
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise SchedulerError(f"{TIMEOUT_ENV} must be a positive number of seconds, got "
+                             f"{os.environ.get(TIMEOUT_ENV)!r}")
+    return value
+
+
+def _check_scheduler(distributed: Any, address: str, timeout_s: float) -> None:
+    """Ask ``address`` who it is, within ``timeout_s`` seconds, and refuse it unless a Dask
+    scheduler answers. Dask's own client waits without bound for a service that accepts
+    the connection but never answers (an HTTP server), and reads the reply of one that
+    does answer as a frame length (a MemoryError), so it is sent only to a scheduler."""
+    from distributed.core import rpc
+
+    args = distributed.Security().get_connection_args("client")
+
+    async def identity() -> Any:
+        async with rpc(address, timeout=timeout_s, connection_args=args) as scheduler:
+            return await scheduler.identity()
+
+    try:
+        reply = asyncio.run(asyncio.wait_for(identity(), timeout_s))
+    except TimeoutError:
+        raise SchedulerError(f"no Dask scheduler answered at --scheduler {address} within "
+                             f"{timeout_s:g} s; start one (dask scheduler), check the address "
+                             f"and port, or raise {TIMEOUT_ENV}") from None
+    except OSError as exc:  # refused, unroutable: Dask retries until its timeout
+        raise SchedulerError(f"cannot reach the Dask scheduler at --scheduler {address} "
+                             f"({exc}); start one (dask scheduler) or check the address") from None
+    except Exception as exc:  # whatever a service that is not Dask makes the reader raise
+        raise SchedulerError(f"--scheduler {address} did not answer as a Dask scheduler "
+                             f"({type(exc).__name__}: {str(exc)[:120]}); check the address "
+                             "and port of the scheduler (dask scheduler prints them)") from None
+    if not isinstance(reply, dict) or reply.get("type") != "Scheduler":
+        kind = reply.get("type") if isinstance(reply, dict) else type(reply).__name__
+        raise SchedulerError(f"--scheduler {address} is a Dask {kind}, not a scheduler; give "
+                             "the scheduler's address (dask scheduler prints it)")
 
 
 #: Dask starts its workers with ``MALLOC_TRIM_THRESHOLD_=65536``, which turns off glibc's

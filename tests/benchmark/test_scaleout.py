@@ -190,6 +190,91 @@ def test_an_unreachable_scheduler_is_one_sentence_before_any_work(root, tmp_path
     assert sorted(p.name for p in tmp_path.iterdir()) == []
 
 
+@contextmanager
+def _not_dask(kind: str) -> Iterator[str]:
+    """The address of a service on 127.0.0.1 that is not a Dask scheduler: an HTTP server
+    (it waits for a request line that never comes) or one that answers every connection
+    with an HTTP error at once."""
+    import http.server
+    import socket
+    import threading
+
+    class Quiet(http.server.BaseHTTPRequestHandler):
+        def log_message(self, *args) -> None:  # the test reads pedbench's stderr
+            pass
+
+    if kind == "http":
+        server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Quiet)
+        threading.Thread(target=server.serve_forever, daemon=True).start()
+        try:
+            yield f"tcp://127.0.0.1:{server.server_address[1]}"
+        finally:
+            server.shutdown()
+            server.server_close()
+        return
+    listener = socket.create_server(("127.0.0.1", 0))
+
+    def answer() -> None:
+        while True:
+            try:
+                connection, _ = listener.accept()
+            except OSError:
+                return
+            connection.sendall(b"HTTP/1.1 400 Bad Request\r\n\r\n")
+            connection.close()
+
+    threading.Thread(target=answer, daemon=True).start()
+    try:
+        yield f"tcp://127.0.0.1:{listener.getsockname()[1]}"
+    finally:
+        listener.close()
+
+
+@pytest.mark.parametrize("kind, message", [
+    ("http", r"no Dask scheduler answered at --scheduler tcp://127\.0\.0\.1:\d+ within 1 s; "
+             r"start one \(dask scheduler\), check the address and port, or raise "
+             r"PEDBENCH_SCHEDULER_TIMEOUT_S$"),
+    ("answers-at-once", r"--scheduler tcp://127\.0\.0\.1:\d+ did not answer as a Dask "
+                        r"scheduler \(MemoryError: .*\); check the address and port"),
+])
+def test_a_service_that_is_not_dask_is_one_sentence_within_the_timeout(monkeypatch, kind,
+                                                                       message):
+    import time
+
+    pytest.importorskip("distributed", reason=NO_DASK)
+    monkeypatch.setenv(scaleout.TIMEOUT_ENV, "1")
+    started = time.monotonic()
+    with _not_dask(kind) as address, pytest.raises(SchedulerError, match=message), \
+            scaleout.open_executor(address, 1):
+        pass
+    assert time.monotonic() - started < 10
+
+
+def test_a_build_on_an_http_server_is_one_sentence_before_any_work(root, tmp_path, capsys,
+                                                                   monkeypatch):
+    pytest.importorskip("distributed", reason=NO_DASK)
+    monkeypatch.setenv(scaleout.TIMEOUT_ENV, "1")
+    out = tmp_path / "ds"
+    with _not_dask("http") as address:
+        code = main(["--no-progress", "build", "nuscenes", "--dataroot", str(root),
+                     "--version", WORLD.version, "--out", str(out), "--scheduler", address])
+    err = capsys.readouterr().err
+    assert code == 1 and err.count("\n") == 1 and \
+        err.startswith(f"pedbench: error: no Dask scheduler answered at --scheduler {address} "
+                       "within 1 s"), err
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("value", ["0", "-3", "soon"])
+def test_a_bad_scheduler_timeout_is_one_sentence(monkeypatch, value):
+    pytest.importorskip("distributed", reason=NO_DASK)
+    monkeypatch.setenv(scaleout.TIMEOUT_ENV, value)
+    with pytest.raises(SchedulerError, match=r"PEDBENCH_SCHEDULER_TIMEOUT_S must be a positive "
+                                             r"number of seconds"), \
+            scaleout.open_executor("tcp://127.0.0.1:9", 1):
+        pass
+
+
 def test_without_dask_a_scheduler_names_the_extra(monkeypatch) -> None:
     monkeypatch.setitem(sys.modules, "distributed", None)  # import fails as if not installed
     with pytest.raises(SchedulerError, match=r"install pedbench\[dask\]"), \
