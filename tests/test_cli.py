@@ -134,6 +134,7 @@ def test_third_party_plugin_runs_through_run_and_leaderboard(tmp_path, dataset):
     assert "| predRMS | cv_mixture |" in (board / "LEADERBOARD.md").read_text()
 
 
+@pytest.mark.integration
 def test_synth_then_build_nuscenes_then_run(capsys, tmp_path):
     """DESIGN §5.1: the synthetic world goes through exactly the builder real data takes."""
     dataroot, dataset = tmp_path / "root", tmp_path / "ds"
@@ -305,6 +306,7 @@ def test_run_verify_catches_a_byte_changed_after_a_remembered_check(capsys, data
     assert code == 1 and "future.npy: SHA-256 differs from the manifest" in err
 
 
+@pytest.mark.integration
 def test_seeds_on_a_dask_cluster_give_the_records_of_one_process(capsys, dataset, tmp_path,
                                                                   monkeypatch):
     """``--seeds 2 --scheduler local``: the jobs run on a LocalCluster, each seed's per-instance

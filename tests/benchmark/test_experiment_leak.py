@@ -42,6 +42,7 @@ def _digests(root: Path) -> dict[str, str]:
 # --- annotation variants ----------------------------------------------------------------------
 
 
+@pytest.mark.integration
 def test_a_variant_is_the_generated_world_of_its_config_and_shares_the_images(tmp_path) -> None:
     rendered = generate(tmp_path / "render", TINY, progress=False)
     variant = write_variant(rendered, TINY, tmp_path / "s1", smoothing_s=1.0)
@@ -223,6 +224,7 @@ def experiment(tmp_path_factory):
     return plan
 
 
+@pytest.mark.integration
 def test_every_variant_is_an_ordinary_dataset_with_ordinary_records(experiment) -> None:
     fingerprints = set()
     for variant in experiment.variants:
@@ -242,6 +244,7 @@ def test_every_variant_is_an_ordinary_dataset_with_ordinary_records(experiment) 
     assert len(fingerprints) == len(experiment.variants) == 4
 
 
+@pytest.mark.integration
 def test_compare_and_leaderboard_read_the_experiments_records(experiment, capsys,
                                                               tmp_path) -> None:
     variant = experiment.variants[0]
@@ -260,6 +263,7 @@ def test_compare_and_leaderboard_read_the_experiments_records(experiment, capsys
     assert all(v.name in board for v in experiment.variants)
 
 
+@pytest.mark.integration
 def test_the_answer_is_a_table_and_a_figure_with_the_leak(experiment) -> None:
     md = (experiment.out / "LEAK.md").read_text()
     tex = (experiment.out / "leak.tex").read_text()
@@ -273,6 +277,7 @@ def test_the_answer_is_a_table_and_a_figure_with_the_leak(experiment) -> None:
     assert tex.count(r"\\") == len(lines) + 1 and r"\toprule" in tex
 
 
+@pytest.mark.integration
 def test_a_rerun_resumes_and_overwrites_nothing_finished(experiment) -> None:
     records = sorted(experiment.out.glob("results/*/*/*.json"))
     stamps = {p: p.stat().st_mtime_ns for p in records}
@@ -303,6 +308,7 @@ def _evaluations(plan) -> dict[str, dict]:
     return out
 
 
+@pytest.mark.integration
 def test_process_pool_and_dask_give_the_records_of_a_local_run(tmp_path, monkeypatch) -> None:
     pytest.importorskip("distributed", reason="the Dask path needs pedbench[dask] "
                         "(pip install 'pedbench[dask]')")
@@ -331,6 +337,7 @@ def test_a_missing_dask_is_one_sentence_before_any_work(tmp_path, monkeypatch) -
 # --- a real nuScenes dataroot: the anchor axis only -------------------------------------------
 
 
+@pytest.mark.integration
 def test_a_real_dataroot_runs_the_anchor_axis(tmp_path, capsys) -> None:
     world = SynthConfig(scenes=3, **WORLD)
     root = generate(tmp_path / "root", world, progress=False)
@@ -354,6 +361,7 @@ def test_a_real_dataroot_runs_the_anchor_axis(tmp_path, capsys) -> None:
 # --- seeds: the spread over training seeds beside the bootstrap interval ----------------------
 
 
+@pytest.mark.integration
 def test_with_several_seeds_a_cell_shows_their_range_and_the_figure_draws_it(tmp_path) -> None:
     from benchmark.experiments.answer import Cell, Row, markdown, matrix
     from benchmark.experiments.figure import answer_figure

@@ -133,6 +133,7 @@ def dipa_error(cue: Dataset) -> float:
     return _final_error(_fitted(DiPA(**ONE_MODE), cue), cue)
 
 
+@pytest.mark.integration
 def test_app_pose_finds_the_cue_that_trajectories_miss(cue: Dataset, dipa_error) -> None:
     seeing = _fitted(AppPose(**ONE_MODE), cue)
     blind = _fitted(AppPose(**ONE_MODE, views=False), cue)
@@ -145,6 +146,7 @@ def test_app_pose_finds_the_cue_that_trajectories_miss(cue: Dataset, dipa_error)
     assert "views" in seeing.inputs and "views" not in blind.inputs
 
 
+@pytest.mark.integration
 def test_app_net_finds_the_cue_in_the_crops(cue: Dataset, dipa_error) -> None:
     # Eight steps per epoch here: the default average (decay 0.998 per step, about three
     # epochs of the default dataset) would still be mostly the starting DiPA.
@@ -482,6 +484,7 @@ def _kill_after(epoch: int, done: int, row) -> None:
         raise _Killed
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize(("heads", "killed"), [(1, "finetune"), (2, "frozen2")])
 def test_an_interrupted_app_net_training_resumes_to_the_same_weights(
     cue: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, heads: int, killed: str
@@ -550,6 +553,7 @@ def test_a_held_crop_encoder_trains_with_its_batch_norm_statistics_fixed() -> No
     assert not torch.equal(norms[0].running_mean, before[0])
 
 
+@pytest.mark.integration
 def test_fine_tuning_holds_batch_norm_and_keeps_stage_3_unless_val_improves(
     cue: Dataset, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -668,6 +672,7 @@ def test_merged_mixture_is_the_moment_matched_mixture_of_the_heads() -> None:
         merge_mixtures([heads[0], _mixture(rng, floor=0.02)])
 
 
+@pytest.mark.integration
 def test_several_heads_share_one_cnn_and_their_merge_is_the_forecast(
     cue: Dataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

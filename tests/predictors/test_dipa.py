@@ -282,6 +282,7 @@ predictor.fit(dataset.split("train"), dataset.split("val"), seed=0, progress=Fal
 """
 
 
+@pytest.mark.integration
 def test_a_killed_process_resumes_to_the_same_weights(walks, tmp_path: Path) -> None:
     done = subprocess.run([sys.executable, "-c", _KILLED_RUN, str(walks.path), str(tmp_path)],
                           capture_output=True, text=True, timeout=300)

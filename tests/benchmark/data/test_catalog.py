@@ -51,6 +51,7 @@ def test_tests_never_build_the_default_by_accident(monkeypatch, tmp_path):
         catalog.resolve_dataset(None)
 
 
+@pytest.mark.integration
 def test_a_default_from_another_pedbench_version_is_rebuilt(small_default, capsys):
     """A cached default made by an older generator (another world) is not reused: the
     records of today's leaderboard are on today's world."""
