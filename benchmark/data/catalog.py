@@ -100,13 +100,16 @@ def _build_default(target: Path, *, progress: bool) -> Dataset:
     from benchmark.data.nuscenes import build
     from benchmark.data.synthetic import DEFAULT_CONFIG, generate
     from benchmark.data.synthetic.extras import CONFIG_FILE
+    from benchmark.data.synthetic.names import scene_names
 
+    scenes = len(scene_names(DEFAULT_CONFIG.scenes, DEFAULT_CONFIG.seed,
+                             DEFAULT_CONFIG.test_scenes))
     workers = max(1, min(os.cpu_count() or 1, 8))
     dataroot = paths.inside(paths.dataroots_dir(), paths.dataroots_dir() / paths.DEFAULT_DATASET,
                             "the default dataroot")
     print(
         f"pedbench: first use: generating the embedded synthetic world "
-        f"({DEFAULT_CONFIG.scenes} scenes, nuScenes format) into {dataroot} and building the "
+        f"({scenes} scenes, nuScenes format) into {dataroot} and building the "
         f"'{paths.DEFAULT_DATASET}' dataset into {target}; this takes a few minutes once",
         file=sys.stderr,
     )

@@ -137,7 +137,7 @@ def measure(world: SynthConfig) -> Leads:
     out: dict[str, list[float]] = {"keyframes": [], "grid": []}
     left_out = 0
     rng = np.random.default_rng(0)  # draws are multiplied by a noise of 0
-    for index, (name, _) in enumerate(scene_names(world.scenes, world.seed)):
+    for index, (name, _) in enumerate(scene_names(world.scenes, world.seed, world.test_scenes)):
         if scene_role(name) != "test":
             continue
         motion = scene_motion(noise_free, index, name)

@@ -7,7 +7,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from benchmark.data.synthetic.names import official_scene_names
+from benchmark.data.synthetic.names import official_scene_names, val_scene_count
 from benchmark.errors import PedbenchError
 
 BEHAVIOURS = ("standing", "walking", "turning", "stopping", "crossing", "initiation",
@@ -21,7 +21,19 @@ class SynthConfigError(PedbenchError):
 
 @dataclass(frozen=True)
 class SynthConfig:
-    """Every knob of the generator. Defaults are the embedded benchmark dataset.
+    """Every knob of the generator. Defaults are the embedded benchmark dataset's, except
+    ``test_scenes``, which only :data:`DEFAULT_CONFIG` sets, so ``SynthConfig(scenes=2)`` is a
+    two-scene world.
+
+    Scene counts: ``scenes`` counts the scenes drawn one test scene in four (from two on, the
+    test ones borrow official val names; the others are train/val). ``test_scenes`` (None:
+    that one in four) is the number of test scenes in all; the ones it adds come after the
+    ``scenes`` ones, generated with the same knobs (behaviour mix, pedestrians per scene, ...).
+    ``scenes`` does not count the added ones because a scene's seed derives from its index and
+    the spacing of the test scenes from ``scenes``: so a command or recorded config that names
+    ``scenes`` alone means one world whatever the default, and adding test scenes leaves the
+    train/val scenes' names, seeds and content as they were. The default world is 20 scenes
+    (15 train/val, 5 test) and 14 added test scenes: 34 scenes, 19 of them test.
 
     Annotation knobs (DESIGN §5.4): ``position_noise_m`` (std of Gaussian noise added to each
     annotated centre, x and y), ``keyframe_hz`` and ``smoothing_s`` (width of a centred moving
@@ -30,6 +42,7 @@ class SynthConfig:
     """
 
     scenes: int = 20
+    test_scenes: int | None = None
     seed: int = 0
     image_width: int = 640
     image_height: int = 360
@@ -85,7 +98,11 @@ class SynthConfig:
         return cls(**values)
 
     def with_options(self, **changes: Any) -> SynthConfig:
-        """A copy with some knobs changed (validated again)."""
+        """A copy with some knobs changed (validated again). A new ``scenes`` without a
+        ``test_scenes`` returns to one test scene in four: the default's test-scene count is
+        chosen for its 20 scenes, and ``DEFAULT_CONFIG.with_options(scenes=2)`` is small."""
+        if changes.get("scenes", self.scenes) != self.scenes and "test_scenes" not in changes:
+            changes["test_scenes"] = None
         return dataclasses.replace(self, **changes)
 
 
@@ -101,6 +118,15 @@ def _check_counts(c: SynthConfig) -> None:
         f"scenes must be an integer from 1 to {limit} (the official nuScenes train + val scene "
         f"names it borrows), got {c.scenes!r}",
     )
+    if c.test_scenes is not None:
+        official = official_scene_names()
+        own = val_scene_count(c.scenes, len(official["val"]), len(official["train"]))
+        _require(
+            isinstance(c.test_scenes, int) and own <= c.test_scenes <= len(official["val"]),
+            f"test_scenes must be an integer from {own} (the test scenes of a {c.scenes}-scene "
+            f"world) to {len(official['val'])} (the official nuScenes val scene names), "
+            f"got {c.test_scenes!r}",
+        )
     _require(
         isinstance(c.seed, int) and c.seed >= 0, f"seed must be an integer >= 0, got {c.seed!r}"
     )
@@ -167,4 +193,8 @@ def _check_behaviours(weights: tuple[tuple[str, float], ...]) -> None:
     )
 
 
-DEFAULT_CONFIG = SynthConfig()
+#: Test scenes of the default world. A test scene has 39 test pedestrians and 24 in
+#: ``initiation`` (means of seven; sd 1 and 2), so 19 give about 740 and 450: enough people
+#: for pedestrian-level intervals (>= 600 and >= 400), with the initiation bound 4 sd clear.
+DEFAULT_TEST_SCENES = 19
+DEFAULT_CONFIG = SynthConfig(test_scenes=DEFAULT_TEST_SCENES)

@@ -184,7 +184,7 @@ def generate(
         raise SynthConfigError(f"workers must be at least 1, got {workers}")
     partial = out.with_name(f".{out.name}.partial")
     _prepare_partial(partial, config)
-    names = scene_names(config.scenes, config.seed)
+    names = scene_names(config.scenes, config.seed, config.test_scenes)
     _render_scenes(partial, config, names, workers, progress)
     _assemble(partial, config, names)
     shutil.rmtree(partial / _SCENES_DIR)

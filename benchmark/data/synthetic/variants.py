@@ -84,7 +84,8 @@ def write_variant(rendered: Path, world: SynthConfig, out: Path, **changes: Any)
     for relative in _linked_files(rendered, world.version):
         _link(rendered / relative, partial / relative)
     tables: dict[str, list[dict[str, Any]]] = {name: [] for name in _OWN_TABLES}
-    for index, (name, _) in enumerate(scene_names(variant.scenes, variant.seed)):
+    names = scene_names(variant.scenes, variant.seed, variant.test_scenes)
+    for index, (name, _) in enumerate(names):
         records = scene_annotations(variant, index, name)
         for table in _OWN_TABLES:
             tables[table] += records[table]
