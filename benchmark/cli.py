@@ -319,7 +319,8 @@ def cmd_synth(args: argparse.Namespace) -> int:
     from benchmark.data.synthetic import DEFAULT_CONFIG, generate
 
     changes = {k: v for k, v in {
-        "scenes": args.scenes, "seed": args.seed, "smoothing_s": args.smoothing,
+        "scenes": args.scenes, "test_scenes": args.test_scenes, "seed": args.seed,
+        "smoothing_s": args.smoothing,
         "cue_lead_s": args.cue_lead, "position_noise_m": args.position_noise,
         "keyframe_hz": args.keyframe_hz, "pedestrians_per_scene": args.pedestrians,
     }.items() if v is not None}
@@ -331,7 +332,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
             raise PedbenchError(
                 f"--image-size takes WIDTHxHEIGHT, got {args.image_size!r}"
             ) from None
-    out = generate(Path(args.out), replace(DEFAULT_CONFIG, **changes), workers=args.workers,
+    out = generate(Path(args.out), DEFAULT_CONFIG.with_options(**changes), workers=args.workers,
                    progress=not args.no_progress)
     print(out)
     return 0
@@ -569,7 +570,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("synth", help="write a synthetic nuScenes-format dataroot")
     p.add_argument("--out", required=True)
-    p.add_argument("--scenes", type=int)
+    p.add_argument("--scenes", type=int,
+                   help="scenes drawn one test scene in four (default: the embedded world's)")
+    p.add_argument("--test-scenes", type=int,
+                   help="test scenes in all, the added ones after the --scenes ones (default: "
+                        "the embedded world's, or one in four with another --scenes)")
     p.add_argument("--seed", type=int)
     p.add_argument("--smoothing", type=float, metavar="SECONDS",
                    help="retrospective smoothing window of the annotations")

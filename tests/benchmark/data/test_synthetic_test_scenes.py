@@ -133,3 +133,22 @@ def test_train_and_val_splits_hold_the_same_data(worlds) -> None:
               for d in (base_path, more_path)]
     assert counts[1]["test"] > counts[0]["test"] > 0
 
+
+@pytest.mark.parametrize(
+    ("args", "counts"),
+    [
+        pytest.param([], (20, 19), id="default-world"),
+        pytest.param(["--scenes", "3"], (3, None), id="other-scenes"),
+        pytest.param(["--scenes", "3", "--test-scenes", "2"], (3, 2), id="both"),
+        pytest.param(["--test-scenes", "25"], (20, 25), id="test-scenes"),
+    ],
+)
+def test_synth_passes_the_scene_counts_on(monkeypatch, capsys, tmp_path, args, counts) -> None:
+    import benchmark.data.synthetic as synthetic
+    from benchmark.cli import main
+
+    seen = []
+    monkeypatch.setattr(synthetic, "generate", lambda out, config, **_: seen.append(config) or out)
+    assert main(["--no-progress", "synth", "--out", str(tmp_path / "root"), *args]) == 0
+    assert (seen[0].scenes, seen[0].test_scenes) == counts
+    capsys.readouterr()
