@@ -616,9 +616,10 @@ def validate_record(record: Any, *, source: str) -> None:
 
     number = (int, float)
     if need(record, "schema", int, "") != SCHEMA_VERSION:
-        raise ResultError(
-            f"{source}: schema {record['schema']!r}, this pedbench reads schema {SCHEMA_VERSION}"
-        )
+        hint = ("; rewrite it with 'pedbench upgrade-records --results DIR'"
+                if record["schema"] < SCHEMA_VERSION else "")
+        raise ResultError(f"{source}: schema {record['schema']!r}, this pedbench reads schema "
+                          f"{SCHEMA_VERSION}{hint}")
     predictor = need(record, "predictor", dict, "")
     for key in ("name", "distribution", "version"):
         need(predictor, key, str, "predictor.")

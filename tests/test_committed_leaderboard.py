@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from benchmark import leaderboard
 from benchmark.compare import load_groups
 
@@ -41,3 +43,17 @@ def test_every_committed_record_has_its_per_instance_values_and_pedestrians():
 def test_committed_records_are_within_their_size_budget():
     size = sum(p.stat().st_size for p in (BOARD / "records").rglob("*") if p.is_file())
     assert size <= RECORDS_BUDGET, f"{size / 2**20:.1f} MB"
+
+
+@pytest.mark.integration
+def test_the_default_world_builds_with_the_committed_records_fingerprint(tmp_path, monkeypatch):
+    """The embedded world built here (minutes) is the build the committed records scored: the
+    fingerprint is over content only and the generator quantises its positions, so any
+    supported machine gets the same one."""
+    from benchmark.data.catalog import resolve_dataset
+
+    committed = {g.record.dataset.fingerprint for g in load_groups(BOARD / "records")["synthetic"]}
+    assert len(committed) == 1
+    monkeypatch.setenv("PEDBENCH_HOME", str(tmp_path))
+    monkeypatch.delenv("PEDBENCH_NO_DEFAULT_BUILD", raising=False)
+    assert resolve_dataset(None, progress=False).fingerprint == committed.pop()
