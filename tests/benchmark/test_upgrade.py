@@ -24,7 +24,8 @@ def _old_record(dataset, results: Path, fingerprint: str | None = None) -> Path:
     """A schema-1 record of ``cv`` on ``dataset``: every set a copy of its instances' values
     in float64, no pedestrian ids, as pedbench wrote them before."""
     ids = dataset.split("test").instance_ids
-    rows = {"full": np.arange(len(ids)), "motion_changes": np.arange(0, len(ids), 2)}
+    rows = {"full": np.arange(len(ids)),
+            "motion_changes": dataset.evaluation_rows("motion_changes")}
     rng = np.random.default_rng(0)
     values = {m: {h: rng.random(len(ids)) for h in ("1.0", "2.0", "3.0")}
               for m in ("RMS", "ADE", "FDE")}
@@ -53,8 +54,7 @@ def _old_record(dataset, results: Path, fingerprint: str | None = None) -> Path:
 
 def test_an_old_record_is_rewritten_from_its_own_values(tmp_path):
     dataset = open_dataset(write_tiny_dataset(
-        tmp_path / "ds", crop_size=None, counts={"train": 8, "val": 4, "test": 40},
-        subsets={"motion_changes": list(range(0, 40, 2))}))
+        tmp_path / "ds", crop_size=None, counts={"train": 8, "val": 4, "test": 40}))
     path = _old_record(dataset, tmp_path / "results")
     assert old_schema(path)
     with pytest.raises(ResultError, match="schema 1"):
@@ -67,12 +67,13 @@ def test_an_old_record_is_rewritten_from_its_own_values(tmp_path):
     rms = table.of_set("motion_changes").of("RMS", "3.0")
     assert record.evaluations["motion_changes"].value("RMS", "3.0") == pytest.approx(
         metrics.aggregate("RMS", np.asarray(rms, np.float64)))
-    assert record.evaluations["motion_changes"].pedestrians == 20
+    changes = dataset.evaluation_rows("motion_changes")
+    assert record.evaluations["motion_changes"].pedestrians == len(
+        set(dataset.split("test").pedestrian_ids[changes].tolist())) > 0
 
 
 def test_a_record_of_another_build_is_refused(tmp_path):
-    dataset = open_dataset(write_tiny_dataset(tmp_path / "ds", crop_size=None,
-                                              subsets={"motion_changes": [0, 1, 2]}))
+    dataset = open_dataset(write_tiny_dataset(tmp_path / "ds", crop_size=None))
     path = _old_record(dataset, tmp_path / "results", fingerprint="0" * 64)
     with pytest.raises(ResultError, match="fingerprint 000000000000"):
         upgrade_record(path, dataset)
