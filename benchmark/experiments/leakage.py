@@ -89,7 +89,9 @@ def _rest_start(ped: Pedestrian, onset_s: float) -> tuple[float, NDArrayF64]:
     """(rest start, standstill position) of the initiation with onset ``onset_s``."""
     grid = ped.grid
     standstill = ped.centre_at(np.array([onset_s]))[0]
-    away = np.linalg.norm(ped.xy - standstill, axis=1) > _STILL_TOLERANCE_M
+    # centre_at's positions, which are quantised as the written annotations are, not the
+    # raw simulation grid, so a standstill compares equal to itself
+    away = np.linalg.norm(ped.centre_at(grid) - standstill, axis=1) > _STILL_TOLERANCE_M
     before = np.flatnonzero(away & (grid < onset_s))
     return (float(grid[before[-1]]) if len(before) else -np.inf), standstill
 

@@ -69,13 +69,14 @@ def test_out_pointing_at_the_dataroot_leaves_it_untouched(dataroot, no_work):
     assert listing() == before
 
 
-def test_crop_size_out_of_range_is_one_sentence_before_work(dataroot, tmp_path, capsys,
+def test_crop_size_out_of_range_is_a_usage_error_before_work(dataroot, tmp_path, capsys,
                                                             no_work):
-    code = main(["--no-progress", "build", "nuscenes", "--dataroot", str(dataroot),
-                 "--version", VERSION, "--out", str(tmp_path / "ds"), "--crop-size", "100000"])
+    with pytest.raises(SystemExit) as exit_info:  # a usage error, before any work
+        main(["--no-progress", "build", "nuscenes", "--dataroot", str(dataroot),
+              "--version", VERSION, "--out", str(tmp_path / "ds"), "--crop-size", "100000"])
     err = capsys.readouterr().err
-    assert code == 1 and err == ("pedbench: error: crop size must be an integer from 8 to 512 "
-                                 "pixels, got 100000\n")
+    assert exit_info.value.code == 2
+    assert "--crop-size: expected a whole number from 8 to 512, got '100000'" in err
     assert list(tmp_path.iterdir()) == []
 
 

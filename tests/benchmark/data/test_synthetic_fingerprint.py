@@ -24,7 +24,7 @@ TINY = SynthConfig(scenes=2, scene_duration_s=6.0, image_width=160, image_height
                    pedestrians_per_scene=3)
 #: The fingerprint of TINY built as the default is (oracle keypoints). It changes only when
 #: the generator, the builder or the dataset format does: then pin the new value.
-TINY_FINGERPRINT = "335e8b4456f48543c80aa58ff2e0e5cd76db7ca52f94e4980f9639bbbfb35911"
+TINY_FINGERPRINT = "43d6b851566df33b9af3c3677418018bdaa427811ecafc3eefc31acd4cb9c97e"
 
 _BUILD = """
 import hashlib, json, sys
