@@ -460,17 +460,6 @@ def _seed(text: str) -> int:
     return value
 
 
-def _seed_count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number of seeds, at least 1, "
-                                         f"got {text!r}")
-    return value
-
-
 def _whole(low: int, high: int | None = None):
     """An argparse type: a whole number from ``low`` (to ``high``), so a value out of range
     is a usage error before any work."""
@@ -575,7 +564,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--predictor", action="append", required=True,
                    help="predictor name, repeatable, or 'all'")
     _add_common(p, results=True, train=True)
-    p.add_argument("--seeds", type=_seed_count, metavar="N",
+    p.add_argument("--seeds", type=_whole(1), metavar="N",
                    help="train and score seeds 0 to N - 1 of each learned predictor, one "
                    "record each (default 1; --seed S instead runs the one seed S)")
     p.add_argument("--no-intervals", action="store_true", help="print values only")

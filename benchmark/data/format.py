@@ -67,7 +67,6 @@ each array's dtype and shape against the manifest's counts and lengths, and its 
 from __future__ import annotations
 
 import csv
-import fcntl
 import hashlib
 import io
 import json
@@ -88,7 +87,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from benchmark import paths, replacing
+from benchmark import locking, paths, replacing
 from benchmark.data import verified
 from benchmark.data.content import file_hashes
 from benchmark.data.subsets import (
@@ -1242,29 +1241,10 @@ def build_lock(out: Path) -> Iterator[None]:
     """Hold ``<out parent>/.<out name>.lock`` for the whole build of ``out`` (any builder);
     a second build into the same ``out`` is refused at once, naming the process that holds
     it."""
-    path = out.with_name(f".{out.name}.lock")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    while True:
-        handle = open(path, "a+")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            handle.seek(0)
-            holder = handle.read().strip() or "?"
-            handle.close()
-            raise DatasetError(f"another 'pedbench build' into {out} is running (process "
-                               f"{holder}); wait for it to end, or choose another --out") from None
-        try:  # the lock holds only if the previous holder did not remove the file meanwhile
-            if os.stat(path).st_ino == os.fstat(handle.fileno()).st_ino:
-                break
-        except FileNotFoundError:
-            pass
-        handle.close()
-    try:
-        handle.truncate(0)
-        handle.write(f"{os.getpid()}\n")
-        handle.flush()
+
+    def refuse(holder: str) -> None:
+        raise DatasetError(f"another 'pedbench build' into {out} is running (process "
+                           f"{holder}); wait for it to end, or choose another --out")
+
+    with locking.hold(out.with_name(f".{out.name}.lock"), busy=refuse):
         yield
-    finally:
-        path.unlink(missing_ok=True)
-        handle.close()
