@@ -324,3 +324,16 @@ def test_seeds_on_a_dask_cluster_give_the_records_of_one_process(capsys, dataset
         runs[how] = {p.name: p.read_bytes() for p in (results / "tiny").glob("*.npz")}
     assert sorted(runs["alone"]) == ["dipa.instances.npz", "dipa@seed-1.instances.npz"]
     assert runs["alone"] == runs["dask"]
+
+
+def test_the_leaderboard_refuses_a_record_whose_per_instance_file_is_gone(capsys, dataset,
+                                                                         tmp_path):
+    """Every published number is recomputed from the per-instance values: without them the
+    leaderboard says which file is missing instead of rendering the stored numbers."""
+    results = tmp_path / "results"
+    assert _main(capsys, "run", "--predictor", "cv", "--dataset", str(dataset), "--results",
+                 str(results))[0] == 0
+    (results / "tiny" / "cv.instances.npz").unlink()
+    code, _, err = _main(capsys, "leaderboard", "--results", str(results), "--out",
+                         str(tmp_path / "board"), "--no-figures")
+    assert code == 1 and "cv.instances.npz: per-instance values missing" in err

@@ -582,6 +582,12 @@ def amend_dataset(dataset: Dataset, arrays: Mapping[str, np.ndarray],
     """
     source = dataset.path
     check_replaceable(source)
+    with build_lock(source, "pedbench process writing"):
+        return _amend(source, arrays, changes)
+
+
+def _amend(source: Path, arrays: Mapping[str, np.ndarray],
+           changes: Mapping[str, Any]) -> Dataset:
     tmp = source.with_name(f".{source.name}.partial-{uuid.uuid4().hex}")
     tmp.mkdir()
     checks = {}
@@ -1237,14 +1243,18 @@ def open_dataset(path: Path | str) -> Dataset:
 
 
 @contextmanager
-def build_lock(out: Path) -> Iterator[None]:
-    """Hold ``<out parent>/.<out name>.lock`` for the whole build of ``out`` (any builder);
-    a second build into the same ``out`` is refused at once, naming the process that holds
-    it."""
+def build_lock(out: Path, what: str = "'pedbench build' into") -> Iterator[None]:
+    """Hold ``<out parent>/.<out name>.lock`` while ``out`` is written (a build by any
+    builder, or an amendment such as ``pedbench keypoints``); a second writer of the same
+    ``out`` is refused at once, naming the process that holds it. Holding the lock, no
+    other process can be writing a staging folder of ``out``, so those a killed writer left
+    (``.<out name>.partial-*``) are removed."""
 
     def refuse(holder: str) -> None:
-        raise DatasetError(f"another 'pedbench build' into {out} is running (process "
-                           f"{holder}); wait for it to end, or choose another --out")
+        raise DatasetError(f"another {what} {out} is running (process {holder}); wait for "
+                           "it to end, or choose another --out")
 
     with locking.hold(out.with_name(f".{out.name}.lock"), busy=refuse):
+        for stale in out.parent.glob(f".{out.name}.partial-*"):
+            shutil.rmtree(stale, ignore_errors=True)
         yield

@@ -162,11 +162,11 @@ def build(
                            builder=builder, counts=_counts(finished, skipped),
                            initiations=initiations(tables.dataroot, tables.version))
         shutil.rmtree(work, ignore_errors=True)
-        if pose_backend is not None:
-            from benchmark.data.keypoints import add_keypoints
+    if pose_backend is not None:  # after the build's lock: adding keypoints takes it again
+        from benchmark.data.keypoints import add_keypoints
 
-            dataset = add_keypoints(dataset, pose_backend, dataroot=dataroot,
-                                    progress=progress, workers=workers, scheduler=scheduler)
+        dataset = add_keypoints(dataset, pose_backend, dataroot=dataroot,
+                                progress=progress, workers=workers, scheduler=scheduler)
     return dataset
 
 

@@ -63,7 +63,9 @@ def test_a_kill_between_the_two_renames_is_finished_by_the_next_run(ds, reader):
         dataset = open_dataset(ds) if reader == "open_dataset" else resolve_dataset(str(ds))
         assert dataset.fingerprint != before  # the amended copy was complete: put in place
         assert (dataset.keypoints == 1).all()
-    assert _siblings(ds) == ["tiny"]  # no old copy, journal or lock left
+    # No old copy or journal is left; the killed writer's lock file may be (flock ended with
+    # its process, so nothing holds it, and the next writer takes it over).
+    assert [n for n in _siblings(ds) if n != ".tiny.lock"] == ["tiny"]
 
 
 def test_an_interrupted_swap_without_its_successor_is_rolled_back(ds):
@@ -105,4 +107,16 @@ def test_amending_refuses_to_delete_files_pedbench_did_not_write(ds):
         amend_dataset(dataset, {KEYPOINTS: np.ones_like(dataset.keypoints)}, {})
     assert (ds / "notes.txt").read_text() == "my notes"
     assert open_dataset(ds).fingerprint == dataset.fingerprint
+    assert _siblings(ds) == ["tiny"]
+
+
+def test_a_staging_folder_left_by_a_killed_writer_is_removed_by_the_next(ds):
+    """A writer killed before its swap leaves ``.tiny.partial-*``; the next writer of the
+    dataset holds its lock, so no one else can be writing that folder, and removes it."""
+    stale = ds.parent / ".tiny.partial-0123abcd"
+    (stale / "splits").mkdir(parents=True)
+    (stale / "crops.npy").write_bytes(b"half written")
+    dataset = open_dataset(ds)
+    amended = amend_dataset(dataset, {KEYPOINTS: np.ones_like(dataset.keypoints)}, {})
+    assert not stale.exists() and amended.fingerprint != dataset.fingerprint
     assert _siblings(ds) == ["tiny"]
