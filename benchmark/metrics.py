@@ -141,7 +141,8 @@ METRICS: dict[str, MetricInfo] = {
     )
 }  # fmt: skip
 #: Expected calibration error of the mode weights (:func:`mode_calibration`): not a mean of
-#: per-instance values, so it is not in :data:`METRICS` and has no bootstrap interval.
+#: per-instance values, so it is not in :data:`METRICS`; its interval comes from
+#: :func:`benchmark.bootstrap.ece_interval`.
 ECE = MetricInfo("ECE", "", True, 3, "binned", True)
 #: Equal-width weight bins over [0, 1] of the reliability table.
 CALIBRATION_BINS = 10

@@ -10,15 +10,13 @@ before anything there is built, removed or replaced.
 
 from __future__ import annotations
 
-import fcntl
 import json
 import os
 import shutil
 import sys
-from contextlib import contextmanager
 from pathlib import Path
 
-from benchmark import paths, replacing
+from benchmark import locking, paths, replacing
 from benchmark.data.format import (
     FORMAT_VERSION,
     MANIFEST,
@@ -59,17 +57,6 @@ def resolve_dataset(spec: str | Path | None, *, progress: bool = True) -> Datase
     )
 
 
-@contextmanager
-def _lock(path: Path):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w") as handle:
-        fcntl.flock(handle, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
-
-
 def default_dataset(*, progress: bool = True) -> Dataset:
     """The embedded synthetic dataset, generated and built on first use."""
     target = paths.datasets_dir() / paths.DEFAULT_DATASET
@@ -81,7 +68,7 @@ def default_dataset(*, progress: bool = True) -> Dataset:
             f"the default dataset is not built at {target} and {NO_DEFAULT_BUILD_ENV} is set"
         )
     paths.inside(paths.datasets_dir(), target, "the default dataset's folder")
-    with _lock(paths.home() / ".default-dataset.lock"):
+    with locking.hold(paths.home() / ".default-dataset.lock"):
         if (target / MANIFEST).is_file():
             if _current(target):  # another process built it while we waited
                 return open_dataset(target)
