@@ -57,6 +57,7 @@ def cluster() -> Iterator[str]:
 # --- identical datasets ----------------------------------------------------------------------
 
 
+@pytest.mark.integration
 def test_scheduler_local_builds_the_same_bytes_as_one_process(root, reference, tmp_path,
                                                               capsys):
     pytest.importorskip("distributed", reason=NO_DASK)
@@ -73,6 +74,7 @@ def test_a_dask_cluster_by_address_builds_the_same_bytes(root, reference, cluste
     assert dataset.fingerprint == reference.fingerprint
 
 
+@pytest.mark.integration
 def test_keypoints_on_dask_equal_those_made_in_one_process(reference, cluster, tmp_path):
     pytest.importorskip("ai_edge_litert", reason="the pose extra is not installed")
     from benchmark.pose.blazepose import BlazePose

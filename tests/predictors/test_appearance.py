@@ -156,6 +156,7 @@ def test_app_net_finds_the_cue_in_the_crops(cue: Dataset, dipa_error) -> None:
     assert _final_error(seeing, cue) < 0.8 * dipa_error
 
 
+@pytest.mark.integration
 def test_the_pose_stage_is_frozen_under_the_trajectory_network(cue: Dataset) -> None:
     """Stage 3 trains on the frozen pose estimator: however long it runs, the CNN and the
     pose head are what stage 1 made them (without stage 4, which trains the CNN), and the

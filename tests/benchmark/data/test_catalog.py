@@ -26,6 +26,7 @@ def small_default(monkeypatch, tmp_path):
     return calls
 
 
+@pytest.mark.integration
 def test_default_is_built_once_with_a_notice_then_reused(small_default, capsys):
     first = catalog.resolve_dataset(None, progress=False)
     assert "first use" in capsys.readouterr().err

@@ -47,7 +47,8 @@ def synthetic_dataroot(root: Path) -> Path:
     return synthetic.generate(root, config, workers=1, progress=False)
 
 
-@pytest.fixture(scope="module", params=["handmade", "synthetic"])
+@pytest.fixture(scope="module", params=[
+    "handmade", pytest.param("synthetic", marks=pytest.mark.integration)])
 def dataroot(request, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
     root = tmp_path_factory.mktemp(f"devkit-{request.param}")
     if request.param == "handmade":

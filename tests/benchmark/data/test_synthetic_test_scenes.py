@@ -90,6 +90,7 @@ def _records(root: Path) -> dict[str, list[str]]:
             for p in tables if p.stem != "synthetic_config"}
 
 
+@pytest.mark.integration
 def test_adding_test_scenes_changes_no_record_or_image_of_the_world(worlds) -> None:
     (base, _), (more, _) = worlds["base"], worlds["more"]
     old, new = _records(base), _records(more)
@@ -109,6 +110,7 @@ def _same_order(a: np.ndarray, b: np.ndarray) -> bool:
                           np.unique(b, return_inverse=True)[1])
 
 
+@pytest.mark.integration
 def test_train_and_val_splits_hold_the_same_data(worlds) -> None:
     """Values are byte-identical row for row; ids and crop rows are numbered over all scenes
     in name order, so the added test scenes (val names fall among train names) shift them,
