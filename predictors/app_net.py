@@ -884,7 +884,7 @@ def standardisation(targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     Standardising matters: in crop units the swinging legs dominate a plain squared error
     (the nose's offset from the ears spreads by ~0.02 of the crop), and a CNN trained on it
-    from scratch learns the mean pose only (``perf/probe_pose_targets.py`` on the default
+    from scratch learns the mean pose only (``studies/probe_pose_targets/probe_pose_targets.py`` on the default
     world, two epochs on 15,000 crops: pose-head R² on val −1.12 and a probe's facing
     accuracy on profile heads 59 % in crop units; 0.36 and 80 % standardised)."""
     values, weights = targets[..., 0], targets[..., 1]

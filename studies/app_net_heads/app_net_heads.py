@@ -3,7 +3,7 @@
 Stage 3 of app_net (the appearance branch on the frozen CNN's cached encodings) moves its
 val and test cue-window NLL by up to 0.2 nats between seeds (perf/RESULTS.md, "A fifth
 round"). This script trains stage 3 with each of ``--seeds`` on a fixed CNN and DiPA (the
-donor and dipa checkpoints of ``perf/app_net_stage3.py``, loaded the same way), and scores
+donor and dipa checkpoints of ``studies/app_net_stage3/app_net_stage3.py``, loaded the same way), and scores
 each trained head alone and their merge against the dipa checkpoint, on val (``val_full``,
 ``val_initiation``) and on the test split's evaluation sets.
 
@@ -15,7 +15,7 @@ its own mode weight (the mixture of the heads' mixtures with each mode's copies 
     w_k = mean_h π_hk,   μ_k = Σ_h π_hk μ_hk / Σ_h π_hk,
     Σ_k = Σ_h π_hk (Σ_hk + (μ_hk − μ_k)(μ_hk − μ_k)ᵀ) / Σ_h π_hk.
 
-    python perf/app_net_heads.py --dataset /tmp/v3/datasets/synthetic \\
+    python studies/app_net_heads/app_net_heads.py --dataset /tmp/v3/datasets/synthetic \\
         --donor DONOR --dipa DIPA --dataroot DATAROOT --seeds 0,1,2,3 [key=value ...]
 
 Research tool: nothing in the product uses it. The predictor's ``appearance_heads`` option
@@ -33,7 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "app_net_stage3"))
 
 from app_net_stage3 import (  # noqa: E402
     METRICS,

@@ -14,11 +14,11 @@ forecasts made from one prediction without the gain:
 The third changes no mean, so its predRMS is the first's. Nothing is written and no
 predictor applies it (perf/RESULTS.md, "The gain's cost in NLL").
 
-    python perf/gain_covariance.py --dataset DATASET --checkpoint DIR
+    python studies/gain_covariance/gain_covariance.py --dataset DATASET --checkpoint DIR
         [--dataset ... --checkpoint ...]
 
 The checkpoint's ``config.json`` names its predictor and options, as in
-``perf/covariance_scale.py``.
+``studies/covariance_scale/covariance_scale.py``.
 """
 
 from __future__ import annotations
@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "covariance_scale"))
 
 from covariance_scale import checkpoint_pairs, trained, with_val_and_test  # noqa: E402
 

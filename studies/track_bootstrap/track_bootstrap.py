@@ -1,6 +1,6 @@
 """``pedbench compare``'s paired intervals with pedestrians resampled instead of instances.
 
-    python perf/track_bootstrap.py RESULTS DATASET --predictor A --predictor B
+    python studies/track_bootstrap/track_bootstrap.py RESULTS DATASET --predictor A --predictor B
         [--sets full,motion_changes,initiation] [--metrics predRMS,NLL]
 
 ``pedbench compare`` resamples test instances independently (DESIGN §8). With stride-1
@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from benchmark import metrics  # noqa: E402
 from benchmark.compare import RESAMPLES, SEED, compare, load_side, stand_in  # noqa: E402

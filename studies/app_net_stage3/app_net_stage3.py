@@ -11,7 +11,7 @@ evaluation set, metric and horizon against the per-instance values of that dipa'
 compare``'s resamples and seed, so that a borderline cell's marker agrees with it; ``*`` the
 interval lies below zero, ``!`` above).
 
-    python perf/app_net_stage3.py --dataset /tmp/v3/datasets/synthetic \\
+    python studies/app_net_stage3/app_net_stage3.py --dataset /tmp/v3/datasets/synthetic \\
         --donor /tmp/v3/ckpt_final --dipa /tmp/v3/checkpoints/synthetic-8ce620bb7f28/dipa \\
         --record /tmp/v3/records/synthetic/dipa.instances.npz [--label L] [key=value ...]
 
@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 import predictors.app_net as app_net  # noqa: E402
 import predictors.dipa as dipa_module  # noqa: E402

@@ -1,7 +1,7 @@
 """How closely two result folders' per-instance values agree, predictor by predictor: the
 largest absolute difference and how many values differ at all (for two builds of one world).
 
-    python perf/record_agreement.py OLD_DIR NEW_DIR --predictors cv,da
+    python studies/record_agreement/record_agreement.py OLD_DIR NEW_DIR --predictors cv,da
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ and minFDE, do not change). Prints per T: the expected calibration error (ECE) o
 weights and the cross-entropy of the closest mode at the last horizon on val and test, and
 the test split's expRMS and NLL at 1 s and 3 s.
 
-    PEDBENCH_HOME=/tmp/fresh python perf/bench_weight_temperature.py \
+    PEDBENCH_HOME=/tmp/fresh python studies/weight_temperature/weight_temperature.py \
         --dataset /tmp/fresh/datasets/synthetic \
         --checkpoint /tmp/fresh/checkpoints/synthetic-18f941e9d63b/dipa
 """

@@ -9,7 +9,7 @@ whether pedbench's predictors should (perf/RESULTS.md, "A covariance scale fitte
 
 Usage::
 
-    python perf/covariance_scale.py --dataset DATASET --checkpoint DIR
+    python studies/covariance_scale/covariance_scale.py --dataset DATASET --checkpoint DIR
         [--dataset ... --checkpoint ...]
 
 The checkpoint's ``config.json`` names its predictor (``dipa``, ``app_pose``, ``app_net``)
@@ -58,8 +58,8 @@ def fitted_scale(val: tuple[np.ndarray, ...], step: int) -> float:
 
 def trained(checkpoint: Path):
     """The predictor a checkpoint folder was trained as, created with its saved options and
-    loaded from it (also used by ``perf/gain_covariance.py`` and
-    ``perf/initiation_starts.py``)."""
+    loaded from it (also used by ``studies/gain_covariance/gain_covariance.py`` and
+    ``studies/initiation_starts/initiation_starts.py``)."""
     saved = saved_config(checkpoint)
     _, predictor = registry.create(str(saved.get("predictor")), saved.get("config", {}))
     if not hasattr(predictor, "load"):

@@ -4,7 +4,7 @@ person's box height, per joint and per box-height band.
 
 Usage::
 
-    PEDBENCH_HOME=/tmp/home python perf/bench_pose_agreement.py [--dataset DATASET]
+    PEDBENCH_HOME=/tmp/home python studies/pose_agreement/pose_agreement.py [--dataset DATASET]
         [--per-band 200] [--seed 0] [--threads 2]
 
 The dataset must carry oracle keypoints (the embedded one does). Crops are drawn at random

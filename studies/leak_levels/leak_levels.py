@@ -7,7 +7,7 @@ recomputed from the generator, so this takes about a second per level.
 
 Usage::
 
-    python perf/leak_levels.py [--scenes 20] [--levels 0,0.5,1,1.5,2,3,4,5]
+    python studies/leak_levels/leak_levels.py [--scenes 20] [--levels 0,0.5,1,1.5,2,3,4,5]
 
 Prints a Markdown table.
 """

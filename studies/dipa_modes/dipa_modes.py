@@ -4,7 +4,7 @@ time, for one DiPA configuration on one or more datasets.
 
 Usage::
 
-    PEDBENCH_HOME=/tmp/dipa-home python perf/bench_dipa_modes.py --dataset DATASET
+    PEDBENCH_HOME=/tmp/dipa-home python studies/dipa_modes/dipa_modes.py --dataset DATASET
         [--dataset DATASET ...] [--seed 0] [--threads 1] [--save DIR | --trained]
         [key=value ...]
 

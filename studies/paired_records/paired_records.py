@@ -1,7 +1,7 @@
 """Paired differences between records in two result folders, for pairs that ``pedbench
 compare`` cannot name in one folder: the same predictor trained with two seeds.
 
-    python perf/paired_records.py A_RESULTS B_RESULTS --predictor dipa [--predictor-b NAME]
+    python studies/paired_records/paired_records.py A_RESULTS B_RESULTS --predictor dipa [--predictor-b NAME]
         [--dataset synthetic] [--sets full,initiation] [--metrics NLL,minADE]
 
 Prints A − B per evaluation set, metric and horizon as Markdown rows, with the paired 95 %
@@ -16,7 +16,7 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from benchmark.compare import compare, load_side  # noqa: E402
 from benchmark.errors import PedbenchError  # noqa: E402
