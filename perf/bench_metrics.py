@@ -1,7 +1,7 @@
 """Time `benchmark.metrics` against the least numpy work its metrics need and against the
 nuscenes-devkit's min_ade_k / min_fde_k, on the same seeded arrays in the same run.
 
-    python perf/bench_metrics.py [--instances 100000] [--repeats 5] [--out perf/results/metrics.md]
+    python perf/bench_metrics.py [--instances 100000] [--repeats 5] [--out FILE.md]
 
 Targets: `summarize` at most 2x the yardstick; bootstrap intervals of 8 metrics x 3 horizons
 x 2 evaluation sets of 10^4 instances well under a second.

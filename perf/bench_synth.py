@@ -13,7 +13,7 @@ Usage::
 
     python perf/bench_synth.py [--scenes N] [--workers W] [--keep DIR]
 
-Prints a Markdown block to paste into ``perf/results/synth.md``.
+Prints a Markdown block; the current figures are in ``perf/RESULTS.md``.
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ MobileNetV3-Small's pooled 576 features. What the frame passes on (``image_input
   body's posture and which way it faces, but hardly who the person is.
 
 Which is better was measured on the default world against ``dipa`` with the stage 3 of
-the version before, in which DiPA kept learning (perf/RESULTS.md, "app_net variants"):
+the version before, in which DiPA kept learning (studies/app_net_stage3):
 ``features`` gained more on ``initiation``; the keypoint bottleneck, with or without
 cross-fitting, kept ``full`` closer to DiPA but its NLL gain on ``initiation`` at 3 s was
 not clear of zero.
@@ -66,13 +66,13 @@ Training has up to four stages, in one ``fit``, each resumable from its own subf
    at ``appearance_lr_scale`` (0.5) of ``learning_rate``, the likelihood term is at full
    weight from the first epoch, and the warm-started weights are kept unless an epoch
    beats them on val. The CNN and the pose head stay as stage 1 left them. Measured on the
-   default world (perf/RESULTS.md, "app_net variants"): with the DiPA part learning at 0.1
+   default world (studies/app_net_stage3): with the DiPA part learning at 0.1
    of the rate, stage 3 reshaped DiPA's short-horizon mixture and its NLL on the full test
    set at 1 s was worse than ``dipa``'s by about twice ``dipa``'s own interval. What is
    validated, kept and returned is a moving average of the weights (``appearance_average``,
    decay 0.998 per step, about three epochs): stage 3 overfits the few hundred training
    pedestrians within a few epochs, and without the average which early epoch won on val
-   decided much of the result (perf/RESULTS.md, "app_net stage 3 chosen on val": stage-3
+   decided much of the result (studies/app_net_stage3: stage-3
    seeds alone moved the full-set NLL at 1 s from +0.015 to +0.055 against ``dipa``).
 4. **End-to-end fine-tuning** (``finetune_epochs``, default 2): the CNN and the appearance
    branch together, with DiPA's loss, at ``finetune_lr_scale`` (0.6) of stage 3's learning
@@ -81,11 +81,11 @@ Training has up to four stages, in one ``fit``, each resumable from its own subf
    default), the moving average is validated and kept, and stage 3's weights stay unless
    an epoch beats them on val. The paper's App-net trains its CNN against the mode loss,
    and this stage does that, at about a minute per epoch on the default world. Measured
-   (perf/RESULTS.md, "app_net stage 4"): at the full learning rate, without the average,
+   (studies/app_net_stage3): at the full learning rate, without the average,
    without keeping stage 3's weights and with the BatchNorm statistics following stage 4's
    batches, one epoch undid most of stage 3's gain on val; with the statistics following,
    neither epoch beat stage 3 even at a tenth of its rate. The rate was chosen on val
-   (perf/RESULTS.md, "app_net stage 4's rate and length"): 0.6 over 0.3 and over a third
+   (studies/app_net_stage3): 0.6 over 0.3 and over a third
    epoch at 0.3.
 
 **Several heads** (``appearance_heads`` = K, default 1, the single network of the paper):
@@ -98,8 +98,8 @@ whose weights stay frozen but for the decoder's on the appearance features, so m
 one head is mode k of another: the forecast merges the heads' mixtures mode by mode into
 one mixture of ``modes`` modes (:func:`predictors.layers.merge_mixtures`), and the
 mean mode's gain is fitted once on it. Stage 3's seed moves the cue-window NLL by up to 0.2
-nats (perf/RESULTS.md, "A fifth round"); the merge averages that out. Four heads were
-chosen on val over one (perf/RESULTS.md, "A ninth round") on the condition that one
+nats (studies/app_net_heads); the merge averages that out. Four heads were
+chosen on val over one (studies/app_net_heads) on the condition that one
 training fits 15 minutes; on the AVX2 machines since it did not, and the default went back
 to one head by that round's rule.
 
@@ -884,7 +884,7 @@ def standardisation(targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     Standardising matters: in crop units the swinging legs dominate a plain squared error
     (the nose's offset from the ears spreads by ~0.02 of the crop), and a CNN trained on it
-    from scratch learns the mean pose only (``studies/probe_pose_targets/probe_pose_targets.py`` on the default
+    from scratch learns the mean pose only (``studies/probe_pose_targets`` on the default
     world, two epochs on 15,000 crops: pose-head R² on val −1.12 and a probe's facing
     accuracy on profile heads 59 % in crop units; 0.36 and 80 % standardised)."""
     values, weights = targets[..., 0], targets[..., 1]

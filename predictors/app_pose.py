@@ -36,7 +36,7 @@ NAME = "app_pose"
 #: Keypoint channels per frame: x, y and score of 17 joints.
 POSE_CHANNELS = 17 * 3
 #: Defaults that differ from DiPA's. ``patience`` 10, not 20: in the default world's training
-#: (perf/RESULTS.md, "A tenth measurement") no best epoch came more than 7 epochs after the
+#: no best epoch came more than 7 epochs after the
 #: one before, so the last 10 of DiPA's 20 epochs of patience changed nothing; the learning
 #: rate's schedule is over ``epochs`` and stays as it was, so the network is the same.
 APP_POSE_DEFAULTS: dict[str, Any] = {"patience": 10}

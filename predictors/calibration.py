@@ -15,7 +15,7 @@ path from the last observed displacement and y the true future (world metres; th
 does not depend on the frame). Mode 0's means are then a + g (m₀ − a); the other modes, the
 covariances and the weights are left as trained. g = 1 keeps the network's forecast; g = 0
 would be constant velocity. The clip keeps a degenerate val split from inverting or
-tripling the correction. Measured per dataset in ``perf/results/dipa_modes.md``.
+tripling the correction. Measured per dataset in ``studies/mean_gain``.
 """
 
 from __future__ import annotations

@@ -1,9 +1,8 @@
 """app_net with several stage-3 heads merged into one K-mode mixture: measured on val first.
 
 Stage 3 of app_net (the appearance branch on the frozen CNN's cached encodings) moves its
-val and test cue-window NLL by up to 0.2 nats between seeds (perf/RESULTS.md, "A fifth
-round"). This script trains stage 3 with each of ``--seeds`` on a fixed CNN and DiPA (the
-donor and dipa checkpoints of ``studies/app_net_stage3/app_net_stage3.py``, loaded the same way), and scores
+val and test cue-window NLL by up to 0.2 nats between seeds (README.md beside this script).
+This script trains stage 3 with each of ``--seeds`` on a fixed CNN and DiPA (the donor and dipa checkpoints of ``studies/app_net_stage3``, loaded the same way), and scores
 each trained head alone and their merge against the dipa checkpoint, on val (``val_full``,
 ``val_initiation``) and on the test split's evaluation sets.
 
@@ -19,7 +18,7 @@ its own mode weight (the mixture of the heads' mixtures with each mode's copies 
         --donor DONOR --dipa DIPA --dataroot DATAROOT --seeds 0,1,2,3 [key=value ...]
 
 Research tool: nothing in the product uses it. The predictor's ``appearance_heads`` option
-(the default since the ninth round, perf/RESULTS.md) merges the same way, in the agent frame
+(an option of the predictor) merges the same way, in the agent frame
 and before one mean gain, and trains stage 4 once for all heads.
 """
 

@@ -5,7 +5,7 @@ s_t that multiplies every mode's covariance, chosen to minimise the mean NLL of 
 split at that step (a bounded search over log s in [-3, 3]). This script fits it on a
 checkpoint's val forecasts and prints, per horizon, s_t and the NLL on val and test before
 and after. Nothing is written and no predictor applies it: it was measured to decide
-whether pedbench's predictors should (perf/RESULTS.md, "A covariance scale fitted on val").
+whether pedbench's predictors should (studies/covariance_scale).
 
 Usage::
 

@@ -2,7 +2,9 @@
 
 Usage::
 
-    python studies/eth_ucy_priors/eth_ucy_priors.py --folds DIR    # DIR/<scene> built by `pedbench build eth-ucy`
+    python studies/eth_ucy_priors/eth_ucy_priors.py --folds DIR
+
+``DIR/<scene>`` built by ``pedbench build eth-ucy``.
 
 For every fold and every source recording of its train and test splits, prints the
 instances, the walkers among them (speed at t0 between 0.6 and 1.5 m/s, from the last

@@ -12,7 +12,7 @@ forecasts made from one prediction without the gain:
 - ``fitted, Σ₀ follows``: the fitted gain with Σ₀ + (1 − g)² c cᵀ per step.
 
 The third changes no mean, so its predRMS is the first's. Nothing is written and no
-predictor applies it (perf/RESULTS.md, "The gain's cost in NLL").
+predictor applies it (studies/gain_covariance).
 
     python studies/gain_covariance/gain_covariance.py --dataset DATASET --checkpoint DIR
         [--dataset ... --checkpoint ...]

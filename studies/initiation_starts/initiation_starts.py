@@ -1,6 +1,7 @@
 """How often a trained predictor's most probable mode sees a pedestrian set off.
 
-    python studies/initiation_starts/initiation_starts.py --dataset DATASET --checkpoint DIR [--checkpoint DIR ...]
+    python studies/initiation_starts/initiation_starts.py --dataset DATASET --checkpoint DIR \\
+        [--checkpoint DIR ...]
         [--moved 0.3]
 
 On the test split's ``initiation`` set (t0 inside a cue window, so the pedestrian is about to
@@ -13,7 +14,7 @@ track sees a standing pedestrian and seldom moves; the metric tables say how muc
 the forecasts are, this says how often the start was seen at all. Nothing is written.
 
 The checkpoint's ``config.json`` names its predictor; it is created with its saved options
-and loaded, as in ``studies/covariance_scale/covariance_scale.py``; rows are labelled by the checkpoint folder's
+and loaded, as in ``studies/covariance_scale``; rows are labelled by the checkpoint folder's
 name (``app_net``, ``app_net@…`` for other options or seeds).
 """
 

@@ -3,7 +3,8 @@ predictor applies) and, for explanation only, the same least-squares fit on the 
 
 Usage::
 
-    python studies/mean_gain/mean_gain.py --dataset DATASET --checkpoint DIR [--dataset ... --checkpoint ...]
+    python studies/mean_gain/mean_gain.py --dataset DATASET --checkpoint DIR \\
+        [--dataset ... --checkpoint ...]
 
 Both are unclipped (``predictors.calibration.fit_gain(..., clip=False)``) and computed
 from the network's own forecast (gain 1); nothing is written.

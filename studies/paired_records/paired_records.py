@@ -1,7 +1,8 @@
 """Paired differences between records in two result folders, for pairs that ``pedbench
 compare`` cannot name in one folder: the same predictor trained with two seeds.
 
-    python studies/paired_records/paired_records.py A_RESULTS B_RESULTS --predictor dipa [--predictor-b NAME]
+    python studies/paired_records/paired_records.py A_RESULTS B_RESULTS --predictor dipa \\
+        [--predictor-b NAME]
         [--dataset synthetic] [--sets full,initiation] [--metrics NLL,minADE]
 
 Prints A − B per evaluation set, metric and horizon as Markdown rows, with the paired 95 %

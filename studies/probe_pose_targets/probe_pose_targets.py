@@ -4,7 +4,8 @@ train split's crops, then on 3,000 val crops the pose head's R² and a ridge pro
 CNN's features for which way a profile head faces (sign of nose − ears x, where
 |nose − ears| > 0.01 of the crop).
 
-    python studies/probe_pose_targets/probe_pose_targets.py DATASET raw|std [--crops 15000] [--lr 0.002]
+    python studies/probe_pose_targets/probe_pose_targets.py \\
+        DATASET raw|std [--crops 15000] [--lr 0.002]
 """
 
 from __future__ import annotations
