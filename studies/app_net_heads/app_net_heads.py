@@ -2,7 +2,8 @@
 
 Stage 3 of app_net (the appearance branch on the frozen CNN's cached encodings) moves its
 val and test cue-window NLL by up to 0.2 nats between seeds (README.md beside this script).
-This script trains stage 3 with each of ``--seeds`` on a fixed CNN and DiPA (the donor and dipa checkpoints of ``studies/app_net_stage3``, loaded the same way), and scores
+This script trains stage 3 with each of ``--seeds`` on a fixed CNN and DiPA (the donor and
+dipa checkpoints of ``studies/app_net_stage3``, loaded the same way), and scores
 each trained head alone and their merge against the dipa checkpoint, on val (``val_full``,
 ``val_initiation``) and on the test split's evaluation sets.
 
