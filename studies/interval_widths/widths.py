@@ -4,9 +4,9 @@ on a NEW one, taken over the cells both folders hold.
 
     python studies/interval_widths/widths.py OLD NEW
 """
+import argparse
 import json
 import subprocess
-import sys
 
 import numpy as np
 
@@ -18,7 +18,11 @@ def cells(results, a, resample):
     return {(d["subset"], d["metric"], d["horizon"]): d for d in json.loads(out)}
 
 
-old, new = sys.argv[1], sys.argv[2]
+parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser.add_argument("old", help="records folder of the earlier split (current format)")
+parser.add_argument("new", help="records folder of the current split")
+args = parser.parse_args()
+old, new = args.old, args.new
 for a in ("app_pose", "app_net"):
     iid = cells(old, a, "instances")
     ped_old = cells(old, a, "pedestrians")
