@@ -101,7 +101,7 @@ def forecast_figure(
     _draw_birds_eye(view, history.positions[index], np.asarray(future)[index],
                     forecast, index, horizon_steps, horizons_s)
     fig.suptitle(title or f"instance {int(history.instance_ids[index])}", fontsize=11)
-    return _write_png(fig, Path(out))
+    return write_png(fig, Path(out))
 
 
 def _draw_crops(ax: Any, crops: NDArray, timestamps: NDArray) -> None:
@@ -187,7 +187,7 @@ def metrics_figure(records: Sequence[Record], out: Path) -> Path:
                fontsize=8)
     dataset = sorted({r.dataset.name for r in records})
     fig.suptitle(f"metrics against horizon — {', '.join(dataset)}", fontsize=11)
-    return _write_png(fig, Path(out))
+    return write_png(fig, Path(out))
 
 
 def _panel_metrics(records: Sequence[Record]) -> list[str]:
@@ -273,7 +273,7 @@ def reliability_figure(records: Sequence[Record], out: Path) -> Path | None:
     at = ", ".join(f"{float(h):g} s" for h in sorted(horizons, key=float))
     dataset = sorted({r.dataset.name for r in records})
     fig.suptitle(f"mode-weight reliability at {at} — {', '.join(dataset)}", fontsize=11)
-    return _write_png(fig, Path(out))
+    return write_png(fig, Path(out))
 
 
 def _plot_reliability(top: Any, bottom: Any, block: Calibration, name: str,
@@ -297,7 +297,9 @@ def _plot_reliability(top: Any, bottom: Any, block: Calibration, name: str,
         bottom.yaxis.set_minor_formatter(NullFormatter())
 
 
-def _write_png(fig: Figure, out: Path) -> Path:
+def write_png(fig: Figure, out: Path) -> Path:
+    """Render ``fig`` to ``out`` at :data:`DPI`, atomically (a temporary file, then a
+    rename), creating its folder; returns ``out``."""
     FigureCanvasAgg(fig)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.{uuid.uuid4().hex}.tmp")

@@ -134,7 +134,7 @@ from torch import Tensor, nn
 from torch.nn import functional
 
 from benchmark.protocol import History, NDArrayI64, TrainingSplit
-from predictors.app_pose import _key, agent_future
+from predictors.app_pose import agent_future, resume_key
 from predictors.appearance import (
     AppearanceNetwork,
     AppearanceOptions,
@@ -587,7 +587,7 @@ class AppNet(AppearancePredictor):
         finished checkpoint folder of the ``dipa`` of :attr:`requires`, trained with the
         same seed; without it the warm start trains that DiPA here."""
         grid = self._check_splits(train, val)
-        key = _key(self, grid, train, val)
+        key = resume_key(self, grid, train, val)
         folder = None if workdir is None else Path(workdir)
 
         def stage(name: str) -> Path | None:

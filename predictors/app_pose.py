@@ -104,7 +104,7 @@ class AppPose(AppearancePredictor):
                 TensorBatches(*train_data, batch_size=self.settings.batch_size, shuffle=True),
                 TensorBatches(*val_data, batch_size=4096, shuffle=False),
                 self.settings.train_options(), seed=seed,
-                key=_key(self, grid, train, val),
+                key=resume_key(self, grid, train, val),
                 workdir=None if workdir is None else Path(workdir),
                 progress=progress, desc=f"train {self.name}",
             )
@@ -120,7 +120,9 @@ def agent_future(future: np.ndarray, agent: AgentFrames) -> np.ndarray:
     return frames.to_agent(np.asarray(future, dtype=np.float64), agent.origin, agent.rotation)
 
 
-def _key(predictor: AppearancePredictor, grid: TimeGrid, *splits: TrainingSplit
+def resume_key(predictor: AppearancePredictor, grid: TimeGrid, *splits: TrainingSplit
          ) -> dict[str, Any]:
+    """The key a training's resume state is stored under: the predictor's name and options,
+    the time grid and the digest of the splits' data (:func:`split_digest`)."""
     return {"predictor": predictor.name, "config": predictor.config, "grid": grid.to_json(),
             "data": split_digest(*splits)}

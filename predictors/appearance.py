@@ -40,7 +40,7 @@ from predictors.dipa import (
     DiPAConfig,
     DiPANetwork,
     MixtureObjective,
-    _coerce,
+    coerce_option,
 )
 from predictors.layers import MixtureOutput, TrajectoryEncoder
 from predictors.training import TrainingError
@@ -107,7 +107,7 @@ def _coerce_any(predictor: str, name: str, value: Any, kind: str) -> Any:
         if value is None or (isinstance(value, str) and value.lower() == "none"):
             return None
         kind = kind.removesuffix(" | None")
-    return _coerce(predictor, name, value, kind)
+    return coerce_option(predictor, name, value, kind)
 
 
 def view_features(views: NDArrayF64, agent: AgentFrames) -> NDArrayF64:
@@ -218,7 +218,7 @@ class AppearancePredictor(CheckpointedModel):
         self.settings, self.options = split_options(options, self.options_type, self.name)
         self.config: dict[str, Any] = {**asdict(self.settings), **asdict(self.options)}
         self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
-        self.threads = _coerce(self.name, "threads", threads, "int")
+        self.threads = coerce_option(self.name, "threads", threads, "int")
         if self.threads < 1:
             raise ConfigError(f"predictor {self.name!r}: threads must be at least 1")
         if not 0.0 <= self.options.appearance_dropout < 1.0:

@@ -127,7 +127,7 @@ class DiPAConfig:
         if unknown:
             raise ConfigError(f"predictor {predictor!r} has no option {', '.join(unknown)}; "
                               f"its options are {', '.join(known)}")
-        values = {name: _coerce(predictor, name, value, known[name].type)
+        values = {name: coerce_option(predictor, name, value, known[name].type)
                   for name, value in options.items()}
         config = cls(**values)
         config._check_ranges(predictor)
@@ -157,7 +157,9 @@ class DiPAConfig:
         return TrainOptions(**{name: getattr(self, name) for name in shared}, monitor="loss")
 
 
-def _coerce(predictor: str, name: str, value: Any, kind: str) -> int | float | bool:
+def coerce_option(predictor: str, name: str, value: Any, kind: str) -> int | float | bool:
+    """``value`` of option ``name`` as a ``kind`` ("bool", "int" or "float"), from itself or
+    from its text; anything else raises ConfigError naming ``predictor`` and the option."""
     if kind == "bool":
         if isinstance(value, bool):
             return value
@@ -316,7 +318,7 @@ class DiPA(CheckpointedModel):
         #: The full effective configuration (JSON-serialisable), used to match checkpoints.
         self.config: dict[str, Any] = asdict(self.settings)
         self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
-        self.threads = _coerce(self.name, "threads", threads, "int")
+        self.threads = coerce_option(self.name, "threads", threads, "int")
         if self.threads < 1:
             raise ConfigError(f"predictor {self.name!r}: threads must be at least 1")
         self.network: DiPANetwork | None = None

@@ -17,7 +17,7 @@ from pathlib import Path
 from matplotlib.figure import Figure
 
 from benchmark.experiments.answer import METRIC_NAMES, SETS, Row
-from benchmark.figures import DPI, _write_png
+from benchmark.figures import DPI, write_png
 
 PANEL_IN = (3.2, 2.4)
 ANCHOR_COLOURS = {"all": "tab:red", "keyframe": "tab:blue"}
@@ -64,7 +64,7 @@ def answer_figure(rows: Sequence[Row], horizons: Sequence[str], out: Path) -> Pa
         for ax in axes[-1]:
             ax.set_xticks([0.0], ["as annotated"])
     axes[0][0].legend(fontsize=7)
-    return _write_png(fig, out)
+    return write_png(fig, out)
 
 
 def _advantage_line(ax, rows: Sequence[Row], metric: str, horizon: str, colour: str,

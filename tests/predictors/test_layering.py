@@ -1,7 +1,8 @@
 """The layering rule for the built-in predictors: like a third party's, they import nothing
 from pedbench but :mod:`benchmark.protocol` (and their own package), and their errors derive
 from :class:`benchmark.protocol.PredictorError`, which the command line prints as one
-sentence."""
+sentence. Across all of ``benchmark`` and ``predictors``, no module imports another's
+private (underscored) name: what a second module needs is public where it lives."""
 
 from __future__ import annotations
 
@@ -15,8 +16,10 @@ import pytest
 from benchmark.cli import main
 from benchmark.protocol import PredictorError
 
-PACKAGE = Path(__file__).resolve().parents[2] / "predictors"
+ROOT = Path(__file__).resolve().parents[2]
+PACKAGE = ROOT / "predictors"
 MODULES = sorted(PACKAGE.glob("*.py"))
+SOURCES = sorted([*PACKAGE.rglob("*.py"), *(ROOT / "benchmark").rglob("*.py")])
 
 
 def _pedbench_imports(path: Path) -> set[str]:
@@ -44,6 +47,38 @@ def test_the_check_sees_imports_inside_functions(tmp_path: Path) -> None:
                       "def f():\n    from benchmark import errors\n    import benchmark.data\n")
     assert _pedbench_imports(source) == {"benchmark.protocol", "benchmark.errors",
                                          "benchmark.data"}
+
+
+def _private_imports(path: Path) -> list[str]:
+    """``module.name`` of every private name ``path`` imports, at any depth of the file:
+    a name, or a module path part, starting with "_" that is not a dunder."""
+    def private(name: str) -> bool:
+        return name.startswith("_") and not (name.startswith("__") and name.endswith("__"))
+
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            found += [alias.name for alias in node.names
+                      if any(private(part) for part in alias.name.split("."))]
+        elif isinstance(node, ast.ImportFrom):
+            module = "." * node.level + (f"{node.module}." if node.module else "")
+            inside = any(private(part) for part in (node.module or "").split("."))
+            found += [module + alias.name for alias in node.names
+                      if inside or private(alias.name)]
+    return found
+
+
+@pytest.mark.parametrize("path", SOURCES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_no_module_imports_a_private_name(path: Path) -> None:
+    assert _private_imports(path) == []
+
+
+def test_the_private_check_sees_every_form(tmp_path: Path) -> None:
+    source = tmp_path / "p.py"
+    source.write_text("from benchmark import __version__\nfrom a.b import c, _d\n"
+                      "def f():\n    from . import _e\n    import a._f\n"
+                      "    from a._g import h\n")
+    assert sorted(_private_imports(source)) == ["._e", "a._f", "a._g.h", "a.b._d"]
 
 
 @pytest.mark.parametrize("path", MODULES, ids=lambda p: p.name)
