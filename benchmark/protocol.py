@@ -109,7 +109,9 @@ class Predictor(Protocol):
 
 
 class TrainingSplit(Protocol):
-    """The view of a dataset split that :meth:`TrainablePredictor.fit` receives."""
+    """The view of a dataset split that :meth:`TrainablePredictor.fit` receives: all a
+    predictor may read of it. Its N instances are in one fixed order, the order of
+    ``batches(shuffle=False)``; the whole-split arrays are in that order too."""
 
     #: Name of the split: "train", "val" or "test".
     name: str
@@ -117,6 +119,13 @@ class TrainingSplit(Protocol):
     timestamps: NDArrayF64
     #: (T,) future timestamps after t0, seconds.
     future_timestamps: NDArrayF64
+    #: (N, H, 2) every instance's history positions, world metres; the last row is t0.
+    history: NDArrayF64
+    #: (N, T, 2) every instance's future positions, world metres.
+    future: NDArrayF64
+    #: (N, H) row of each history frame's crop in ``crop_table()``'s crops, -1 for a frame
+    #: without one (every frame of a dataset without crops).
+    crop_index: NDArrayI64
 
     def __len__(self) -> int: ...
 

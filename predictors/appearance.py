@@ -301,7 +301,6 @@ def split_digest(*splits: TrainingSplit) -> str:
     """SHA-256 of the splits' positions and crop rows: ties a resume state to the data."""
     digest = hashlib.sha256()
     for split in splits:
-        for array in (split.history, split.future, getattr(split, "crop_index", None)):
-            if array is not None:
-                digest.update(np.ascontiguousarray(array).tobytes())
+        for array in (split.history, split.future, split.crop_index):
+            digest.update(np.ascontiguousarray(array).tobytes())
     return digest.hexdigest()
