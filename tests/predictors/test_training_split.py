@@ -5,8 +5,8 @@ validly afterwards.
 :class:`ProtocolSplit` has exactly the protocol's members (a test checks it against the
 protocol's declarations) and slots, so reading anything else of it (``instance_ids``,
 ``subset``, ``dataset``, ...) raises AttributeError and fails the fit. Training uses the
-few epochs of the conformance test's tiny options: what is checked is what a predictor
-reads, not how well it learns.
+few epochs of the conformance test's tiny options and small images: what is checked is
+what a predictor reads, not how well it learns.
 """
 
 from __future__ import annotations
@@ -31,6 +31,9 @@ from tests.helpers import random_walks
 from tests.predictors.test_conformance import TINY_OPTIONS
 
 HISTORY_STEPS, FUTURE_STEPS, RATE_HZ, CROP_SIZE = 10, 30, 10.0, 16
+#: The conformance test's tiny options, and smaller images for app_net: its CNN dominates
+#: the fit (24 pixels instead of 40 take it from about 10 s to 3 s).
+OPTIONS = {**TINY_OPTIONS, "app_net": {**TINY_OPTIONS["app_net"], "image_size": 24}}
 #: The built-in predictors that learn; the test fails if one of them is not among those fitted.
 TRAINABLE = {"dipa", "app_pose", "app_net"}
 
@@ -109,13 +112,13 @@ def test_the_built_in_trainable_predictors_are_all_fitted() -> None:
 
 @pytest.mark.parametrize("name", registry.names(builtin_only=True))
 def test_fits_on_a_split_of_only_the_protocol(name: str) -> None:
-    _, predictor = registry.create(name, TINY_OPTIONS.get(name, {}), builtin_only=True)
+    _, predictor = registry.create(name, OPTIONS.get(name, {}), builtin_only=True)
     if not is_trainable(predictor):
         assert name not in TRAINABLE
         pytest.skip(f"predictor {name!r} does not train")
     rng = np.random.default_rng(0)
     train, val, test = (ProtocolSplit(split, n, rng)
-                        for split, n in (("train", 64), ("val", 16), ("test", 8)))
+                        for split, n in (("train", 32), ("val", 16), ("test", 8)))
     predictor.fit(train, val, seed=0, progress=False)
     history, _ = next(test.batches(len(test), inputs=frozenset(predictor.inputs)))
     forecast = validate_forecast(predictor.predict(history), history, name)
