@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from benchmark.errors import DatasetError
+from benchmark.fileio import sha256_file
 
 _CHUNK = 1 << 22
 _NPY_TAG = b"pedbench-npy-v1"
@@ -68,18 +69,10 @@ def file_hashes(path: Path) -> tuple[str, str]:
     if path.suffix == ".npy":
         return _npy_hashes(path)
     if path.suffix == ".parquet":
-        raw = _bytes_sha256(path)
+        raw = sha256_file(path)
         return raw, table_content_sha256(path)
-    raw = _bytes_sha256(path)
+    raw = sha256_file(path)
     return raw, raw
-
-
-def _bytes_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        while chunk := handle.read(_CHUNK):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def _npy_hashes(path: Path) -> tuple[str, str]:
@@ -97,7 +90,7 @@ def _npy_hashes(path: Path) -> tuple[str, str]:
                                "writes")
         if fortran or dtype.byteorder == ">":
             array = np.load(path, mmap_mode="r", allow_pickle=False)
-            return _bytes_sha256(path), array_content_sha256(array)
+            return sha256_file(path), array_content_sha256(array)
         header = handle.tell()
         handle.seek(0)
         raw.update(handle.read(header))
