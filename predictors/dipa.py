@@ -27,10 +27,9 @@ mean mode's correction to constant velocity is fitted on the val split and appli
 (:mod:`predictors.calibration`; ``calibrate_mean_mode=false`` keeps the network's forecast).
 
 The original DiPA's layer sizes and loss weights are not published in the reference; the
-defaults in :class:`DiPAConfig` are this benchmark's own, chosen to train on the default
-dataset and on each ETH/UCY fold within a few minutes on one CPU thread and to infer at
-well over 20,000 instances/s (``perf/RESULTS.md``; the mode weights' accuracy in
-``studies/dipa_modes``). The loss and its schedule are in :mod:`predictors.losses`;
+defaults in :class:`DiPAConfig` are this benchmark's own, sized to train on the default
+dataset and on each ETH/UCY fold on one CPU thread and to forecast whole test splits in
+batches (the mode weights' accuracy is in ``studies/dipa_modes``). The loss and its schedule are in :mod:`predictors.losses`;
 the optimisation loop is :mod:`predictors.training`.
 """
 
