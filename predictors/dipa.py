@@ -29,8 +29,9 @@ mean mode's correction to constant velocity is fitted on the val split and appli
 The original DiPA's layer sizes and loss weights are not published in the reference; the
 defaults in :class:`DiPAConfig` are this benchmark's own, sized to train on the default
 dataset and on each ETH/UCY fold on one CPU thread and to forecast whole test splits in
-batches (the mode weights' accuracy is in ``studies/dipa_modes``). The loss and its schedule are in :mod:`predictors.losses`;
-the optimisation loop is :mod:`predictors.training`.
+batches (the mode weights' accuracy is in ``studies/dipa_modes``). The loss and its
+schedule are in :mod:`predictors.losses`; the optimisation loop is
+:mod:`predictors.training`.
 """
 
 from __future__ import annotations
