@@ -5,6 +5,7 @@ is retried on Dask and stops a pool build with a sentence that a re-run resumes.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import sys
 from collections.abc import Iterator
@@ -186,9 +187,15 @@ def test_an_unreachable_scheduler_is_one_sentence_before_any_work(root, tmp_path
     code = main(["--no-progress", "build", "nuscenes", "--dataroot", str(root), "--version",
                  WORLD.version, "--out", str(out), "--scheduler", "tcp://127.0.0.1:9"])
     err = capsys.readouterr().err
-    assert code == 1 and err.startswith("pedbench: error: cannot reach the Dask scheduler at "
-                                        "--scheduler tcp://127.0.0.1:9 (") and \
-        err.endswith("); start one (dask scheduler) or check the address\n"), err
+    # Dask retries a refused connection until the timeout, so a slow machine may report the
+    # timeout instead of the refusal: either is one sentence naming the address and the fix
+    refused = re.fullmatch(r"pedbench: error: cannot reach the Dask scheduler at --scheduler "
+                           r"tcp://127\.0\.0\.1:9 \(.+\); start one \(dask scheduler\) or "
+                           r"check the address\n", err)
+    silent = err == ("pedbench: error: no Dask scheduler answered at --scheduler "
+                     "tcp://127.0.0.1:9 within 0.5 s; start one (dask scheduler), check the "
+                     "address and port, or raise PEDBENCH_SCHEDULER_TIMEOUT_S\n")
+    assert code == 1 and (refused or silent), err
     assert sorted(p.name for p in tmp_path.iterdir()) == []
 
 
