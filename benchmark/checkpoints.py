@@ -62,7 +62,8 @@ class CheckpointState:
     directory: Path
     sha256: str
     trained_now: bool
-    train_s: float
+    #: Seconds the training took, when it ran (None for a checkpoint that did not say).
+    train_s: float | None
 
 
 def checkpoint_dir(dataset: Dataset, predictor_name: str, variant: str | None = None) -> Path:
@@ -247,7 +248,10 @@ def _is_complete(directory: Path, key: dict, plugin: PluginInfo, log) -> bool:
 
 def _load(predictor: Any, directory: Path) -> CheckpointState:
     predictor.load(directory)
-    return CheckpointState(directory, _read(directory / COMPLETE)["sha256"], False, 0.0)
+    complete = _read(directory / COMPLETE)
+    spent = complete.get("train_s")
+    return CheckpointState(directory, complete["sha256"], False,
+                           float(spent) if isinstance(spent, (int, float)) else None)
 
 
 def _replace(directory: Path, successor: Path) -> None:

@@ -291,7 +291,7 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
 
 def cmd_upgrade_records(args: argparse.Namespace) -> int:
     from benchmark.data.catalog import resolve_dataset
-    from benchmark.upgrade import old_schema, upgrade_record
+    from benchmark.upgrade import NEEDS_DATASET, old_schema, upgrade_record
 
     root = _results_dir(args)
     old = [p for p in sorted(root.glob("*/*.json")) if old_schema(p)]
@@ -300,10 +300,14 @@ def cmd_upgrade_records(args: argparse.Namespace) -> int:
         return 0
     opened: dict[str, Any] = {}
     for path in old:
-        name = json.loads(path.read_text(encoding="utf-8"))["dataset"]["name"]
-        if name not in opened:
-            opened[name] = resolve_dataset(args.dataset or name, progress=not args.no_progress)
-        record = upgrade_record(path, opened[name])
+        dataset = None
+        if old_schema(path) == NEEDS_DATASET:
+            name = json.loads(path.read_text(encoding="utf-8"))["dataset"]["name"]
+            if name not in opened:
+                opened[name] = resolve_dataset(args.dataset or name,
+                                               progress=not args.no_progress)
+            dataset = opened[name]
+        record = upgrade_record(path, dataset)
         print(f"{path}: upgraded ({record.full.pedestrians} pedestrians in full)")
     return 0
 

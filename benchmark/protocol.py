@@ -100,7 +100,8 @@ class Forecast:
 
 @runtime_checkable
 class Predictor(Protocol):
-    """What every predictor provides."""
+    """What every predictor provides. Optionally also ``parameter_count`` (an int: its
+    learned parameters, once trained), which records and submissions state."""
 
     #: Subset of :data:`INPUT_NAMES`; crops and keypoints are loaded only when listed.
     inputs: frozenset[str]

@@ -1,8 +1,8 @@
 """Result records (DESIGN §8): the typed record, its JSON, validation and atomic storage.
 
-One record per predictor × dataset, at ``<results>/<dataset>/<predictor>.json``, with the
-per-instance metric values beside it in ``<predictor>.instances.npz`` (so that paired
-comparisons and new intervals need no re-run). The record names the npz file and its
+One record per predictor × dataset × seed, at ``<results>/<dataset>/<predictor>.json``, with
+the per-instance metric values beside it in ``<predictor>.instances.parquet`` (so that paired
+comparisons and new intervals need no re-run). The record names the Parquet file and its
 SHA-256; reading checks both.
 
 :class:`Record` and its parts are frozen dataclasses that read and write exactly the JSON of
@@ -10,7 +10,7 @@ DESIGN §8: ``Record.from_json(data).to_json() == data`` for every valid record,
 read and written again has the same bytes. A field that a record written by an older
 pedbench lacks (e.g. ``calibration``) reads as None and is left out again when written.
 Per-instance values are :class:`InstanceValues`, keyed by metric and horizon; this module
-alone knows how the npz file names its arrays.
+alone knows how the Parquet file names its columns.
 """
 
 from __future__ import annotations
@@ -18,6 +18,8 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import os
+import platform
 import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
@@ -25,14 +27,20 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
 from benchmark import paths
 from benchmark.errors import ResultError
 from benchmark.fileio import write_bytes_atomic, write_json_atomic
 
-SCHEMA_VERSION = 2
-INSTANCES_SUFFIX = ".instances.npz"
+SCHEMA_VERSION = 3
+INSTANCES_SUFFIX = ".instances.parquet"
+#: Significant bits (of float32's 24) that a stored per-instance value keeps: a relative
+#: rounding of at most 2^-13 (1.2e-4), far below the two decimals a table shows, which
+#: makes the values compress to about half (DESIGN §8's size budget for 3 seeds).
+VALUE_BITS = 12
 #: Between a predictor's name and its seed in the file name of a record of seed s > 0.
 SEED_SEPARATOR = "@seed-"
 #: The evaluation sets every dataset has, in table order; a dataset may declare more, which
@@ -41,16 +49,19 @@ EVALUATION_SETS = ("full", "motion_changes")
 _HORIZON_KEY = re.compile(r"^\d+\.\d$")
 #: Mode weights may exceed 1 by the forecast validator's tolerance on their sum.
 _WEIGHT_SLACK = 1e-6
-#: Array names in the per-instance file: the identity (a JSON string), every test instance's
-#: id and pedestrian, each evaluation set's rows ("set/<name>"; full has none: every row),
-#: the values ("value/<metric>/<horizon key>"), and the mode weights and closest modes.
-_IDENTITY = "identity"
+#: Names in the per-instance Parquet file: the identity (JSON in the file's metadata), and
+#: columns for every test instance's id and pedestrian, membership of each evaluation set
+#: but full ("set/<name>", bool), the values ("value/<metric>/<horizon key>"), and the mode
+#: weights ("weight/<k>") and closest mode.
+_IDENTITY = b"pedbench.identity"
 _IDS = "instance_id"
 _PEDESTRIANS = "pedestrian_id"
 _SET = "set"
 _VALUE = "value"
-_WEIGHTS = "weights"
+_WEIGHT = "weight"
 _CLOSEST = "closest"
+#: zstd at a high level: written once per record, read by every compare and leaderboard.
+_ZSTD_LEVEL = 19
 
 
 def horizon_key(horizon_s: float) -> str:
@@ -177,9 +188,11 @@ class Evaluation:
 class PredictorEntry:
     """Which predictor made the record: its name, the distribution and version that provided
     it, its full config, its checkpoint's hash (None for predictors that do not learn), its
-    inputs and its number of modes K."""
+    inputs, its number of modes K and, where it says (``parameter_count``), how many
+    learned parameters it has."""
 
-    OPTIONAL: ClassVar[tuple[str, ...]] = ("checkpoint_sha256", "inputs", "modes", "requires")
+    OPTIONAL: ClassVar[tuple[str, ...]] = ("checkpoint_sha256", "inputs", "modes", "requires",
+                                           "parameters")
 
     name: str
     distribution: str
@@ -189,6 +202,7 @@ class PredictorEntry:
     inputs: tuple[str, ...] | None = None
     modes: int | None = None
     requires: tuple[str, ...] | None = None  # predictors whose training this one builds on
+    parameters: int | None = None
     omitted: frozenset[str] = field(default=frozenset(), repr=False, compare=False)
 
     @classmethod
@@ -197,7 +211,7 @@ class PredictorEntry:
         return cls(data["name"], data["distribution"], data["version"], data["config"],
                    data.get("checkpoint_sha256"), None if inputs is None else tuple(inputs),
                    data.get("modes"), None if requires is None else tuple(requires),
-                   _omitted(cls, data))
+                   data.get("parameters"), _omitted(cls, data))
 
     def to_json(self) -> dict[str, Any]:
         return _without_omitted({
@@ -205,6 +219,7 @@ class PredictorEntry:
             "config": dict(self.config), "checkpoint_sha256": self.checkpoint_sha256,
             "inputs": None if self.inputs is None else list(self.inputs), "modes": self.modes,
             "requires": None if self.requires is None else list(self.requires),
+            "parameters": self.parameters,
         }, self.omitted)
 
 
@@ -239,33 +254,53 @@ class DatasetEntry:
 
 @dataclass(frozen=True)
 class Runtime:
-    """Seconds inside ``predict``, instances per second, training seconds of this run (None
-    when a checkpoint was reused), seconds of the whole run, and the device."""
+    """Seconds inside ``predict``, instances per second, seconds the checkpoint's training
+    took (whenever it ran; None for a predictor that does not learn), seconds of the whole
+    run, the device, and the hardware (:func:`hardware`)."""
 
-    OPTIONAL: ClassVar[tuple[str, ...]] = ("train_s", "total_s", "device")
+    OPTIONAL: ClassVar[tuple[str, ...]] = ("train_s", "total_s", "device", "hardware")
 
     predict_s: float
     instances_per_s: float | None
     train_s: float | None = None
     total_s: float | None = None
     device: str | None = None
+    hardware: str | None = None
     omitted: frozenset[str] = field(default=frozenset(), repr=False, compare=False)
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Runtime:
         return cls(data["predict_s"], data["instances_per_s"], data.get("train_s"),
-                   data.get("total_s"), data.get("device"), _omitted(cls, data))
+                   data.get("total_s"), data.get("device"), data.get("hardware"),
+                   _omitted(cls, data))
 
     def to_json(self) -> dict[str, Any]:
         return _without_omitted({
             "predict_s": self.predict_s, "instances_per_s": self.instances_per_s,
             "train_s": self.train_s, "total_s": self.total_s, "device": self.device,
+            "hardware": self.hardware,
         }, self.omitted)
+
+
+def hardware() -> str:
+    """The machine a run's times were measured on, e.g. "AMD EPYC, 2 cores, x86_64, Linux":
+    the processor's model name where the system says it, the usable cores, the
+    architecture and the system."""
+    model = platform.processor()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as info:
+            model = next((line.partition(":")[2].strip() for line in info
+                          if line.startswith("model name")), model)
+    except OSError:
+        pass
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return ", ".join(part for part in (model, f"{cores} cores", platform.machine(),
+                                       platform.system()) if part)
 
 
 @dataclass(frozen=True)
 class PerInstanceFile:
-    """The npz file of per-instance values beside the record, and its SHA-256."""
+    """The Parquet file of per-instance values beside the record, and its SHA-256."""
 
     file: str
     sha256: str
@@ -426,7 +461,7 @@ def parse_record_name(path: Path) -> tuple[str, int] | None:
     """(predictor, seed) that a record file's name stands for, or None for a name that is
     not a record's."""
     stem = Path(path).name.removesuffix(".json")
-    if stem == Path(path).name or stem.endswith(INSTANCES_SUFFIX.removesuffix(".npz")):
+    if stem == Path(path).name or stem.endswith(INSTANCES_SUFFIX.rpartition(".")[0]):
         return None
     name, sep, seed = stem.partition(SEED_SEPARATOR)
     if not sep:
@@ -440,39 +475,68 @@ def instances_path(path: Path) -> Path:
     return path.with_name(path.name.removesuffix(".json") + INSTANCES_SUFFIX)
 
 
+def stored(values: NDArray[np.floating]) -> NDArray[np.float32]:
+    """``values`` as a per-instance file stores them: float32 rounded to :data:`VALUE_BITS`
+    significant bits (to nearest, ties away from zero; idempotent). The runner computes a
+    record's numbers from these, so every reader recomputes them exactly."""
+    bits = np.asarray(values, dtype=np.float32).view(np.uint32)
+    drop = np.uint32(24 - VALUE_BITS)
+    half = np.uint32(1 << (24 - VALUE_BITS - 1))
+    finite = (bits & np.uint32(0x7F800000)) != np.uint32(0x7F800000)
+    rounded = np.where(finite, ((bits + half) >> drop) << drop, bits)
+    return rounded.astype(np.uint32).view(np.float32)
+
+
 def write_record(path: Path, record: Record, table: InstanceTable) -> Record:
     """Write the per-instance values, then the record that names their hash; each through a
     temporary file and a rename, so a reader never sees a record without its values. Returns
     the record as written (with its ``per_instance`` entry).
 
-    The values are stored as float32 (no digit a table shows changes), compressed, with the
-    record's identity (:func:`_identity`) inside the file, which :func:`read_table` checks
+    The values and weights must already be :func:`stored` (the record's numbers are computed
+    from exactly what the file holds). The file is one Parquet table, a row per test
+    instance (DESIGN §8), zstd-compressed with float columns byte-stream split, and the
+    record's identity (:func:`_identity`) in its metadata, which :func:`read_table` checks
     against the record that names it."""
     validate_record(record.to_json(), source=str(path))
     if list(table.sets) != list(record.evaluations):
         raise ResultError(f"{path}: per-instance sets {list(table.sets)} are not the record's "
                           f"evaluation sets {list(record.evaluations)}")
-    arrays: dict[str, np.ndarray] = {
-        _IDENTITY: np.array(json.dumps(_identity(record), sort_keys=True)),
+    n = len(table.instance_ids)
+    columns: dict[str, np.ndarray] = {
         _IDS: np.asarray(table.instance_ids, dtype=np.int64),
         _PEDESTRIANS: np.asarray(table.pedestrian_ids, dtype=np.int64),
     }
     for subset, rows in table.sets.items():
         if rows is not None:
-            arrays[f"{_SET}/{subset}"] = np.asarray(rows, dtype=np.int32)
-    for metric, by_h in table.values.items():
-        for horizon, column in by_h.items():
-            arrays[f"{_VALUE}/{metric}/{horizon}"] = np.asarray(column, dtype=np.float32)
+            member = np.zeros(n, dtype=bool)
+            member[np.asarray(rows, dtype=np.int64)] = True
+            columns[f"{_SET}/{subset}"] = member
+    floats = {f"{_VALUE}/{metric}/{horizon}": column
+              for metric, by_h in table.values.items() for horizon, column in by_h.items()}
     if table.weights is not None:
-        arrays[_WEIGHTS] = np.asarray(table.weights, dtype=np.float32)
-        arrays[_CLOSEST] = np.asarray(table.closest, dtype=np.int16)
+        weights = np.asarray(table.weights)
+        floats.update({f"{_WEIGHT}/{k}": weights[:, k] for k in range(weights.shape[1])})
+    for name, column in floats.items():
+        column = np.asarray(column, dtype=np.float32)
+        if not np.array_equal(stored(column), column, equal_nan=True):
+            raise ResultError(f"{path}: per-instance column {name!r} is not rounded as "
+                              "results.stored() rounds it; compute the record from stored values")
+        columns[name] = column
+    if table.weights is not None:
+        columns[_CLOSEST] = np.asarray(table.closest, dtype=np.int16)
+    ordered = dict(sorted(columns.items()))
+    arrow = pa.table(ordered).replace_schema_metadata(
+        {_IDENTITY: json.dumps(_identity(record), sort_keys=True)})
     buffer = io.BytesIO()
-    np.savez_compressed(buffer, **dict(sorted(arrays.items())))
+    pq.write_table(arrow, buffer, compression="zstd", compression_level=_ZSTD_LEVEL,
+                   use_dictionary=False, use_byte_stream_split=[c for c in ordered
+                                                                 if c in floats],
+                   write_statistics=False)
     payload = buffer.getvalue()
-    npz = instances_path(path)
-    write_bytes_atomic(npz, payload)
+    target = instances_path(path)
+    write_bytes_atomic(target, payload)
     written = replace(record, per_instance=PerInstanceFile(
-        npz.name, hashlib.sha256(payload).hexdigest()))
+        target.name, hashlib.sha256(payload).hexdigest()))
     write_json_atomic(path, written.to_json())
     return written
 
@@ -517,57 +581,70 @@ def read_table(path: Path, record: Record) -> InstanceTable:
     entry = record.per_instance
     if entry is None:
         raise ResultError(f"{path}: the record names no per-instance file; re-run the predictor")
-    npz = Path(path).with_name(entry.file)
+    target = Path(path).with_name(entry.file)
+    if not target.name.endswith(INSTANCES_SUFFIX):
+        raise ResultError(f"{target}: per-instance values of an older pedbench; rewrite them "
+                          "with 'pedbench upgrade-records --results DIR'")
     try:
-        payload = npz.read_bytes()
+        payload = target.read_bytes()
     except FileNotFoundError:
-        raise ResultError(f"{npz}: per-instance values missing; re-run the predictor") from None
+        raise ResultError(f"{target}: per-instance values missing; re-run the predictor") \
+            from None
     except IsADirectoryError:
-        raise ResultError(f"{npz}: is a folder, not per-instance values; re-run the "
+        raise ResultError(f"{target}: is a folder, not per-instance values; re-run the "
                           "predictor") from None
     if hashlib.sha256(payload).hexdigest() != entry.sha256:
-        raise ResultError(f"{npz}: does not match the SHA-256 in {path}; re-run the predictor")
+        raise ResultError(f"{target}: does not match the SHA-256 in {path}; re-run the "
+                          "predictor")
     try:
-        with np.load(io.BytesIO(payload), allow_pickle=False) as data:
-            arrays = {key: data[key] for key in data.files}
-    except (ValueError, OSError, EOFError) as exc:
-        raise ResultError(f"{npz}: not a readable per-instance file ({exc}); re-run the "
+        arrow = pq.read_table(pa.BufferReader(payload))
+        metadata = arrow.schema.metadata or {}
+        columns = {name: arrow.column(name).to_numpy() for name in arrow.column_names}
+    except (pa.ArrowException, ValueError, OSError) as exc:
+        raise ResultError(f"{target}: not a readable per-instance file ({exc}); re-run the "
                           "predictor") from None
-    if _IDENTITY not in arrays:
-        raise ResultError(f"{npz}: per-instance values of an older pedbench (no identity, "
-                          "no pedestrian ids); re-run the predictor")
-    identity = json.loads(str(arrays.pop(_IDENTITY)))
-    if identity != _identity(record):
-        field_name = next(k for k in _identity(record) if identity.get(k) != _identity(record)[k])
+    if _IDENTITY not in metadata:
+        raise ResultError(f"{target}: carries no record identity; re-run the predictor")
+    identity, expected = json.loads(metadata[_IDENTITY]), _identity(record)
+    if identity != expected:
+        field_name = next(k for k in expected if identity.get(k) != expected[k])
         raise ResultError(
-            f"{npz}: belongs to another record ({field_name} {identity.get(field_name)!r} "
-            f"against {_identity(record)[field_name]!r} in {Path(path).name}); re-run the "
-            "predictor")
-    ids, peds = arrays.pop(_IDS), arrays.pop(_PEDESTRIANS)
-    weights, closest = arrays.pop(_WEIGHTS, None), arrays.pop(_CLOSEST, None)
-    sets: dict[str, np.ndarray | None] = {}
+            f"{target}: belongs to another record ({field_name} {identity.get(field_name)!r} "
+            f"against {expected[field_name]!r} in {Path(path).name}); re-run the predictor")
+    if _IDS not in columns or _PEDESTRIANS not in columns:
+        raise ResultError(f"{target}: has no {_IDS} or {_PEDESTRIANS} column; re-run the "
+                          "predictor")
+    ids, peds = columns.pop(_IDS), columns.pop(_PEDESTRIANS)
+    closest = columns.pop(_CLOSEST, None)
+    sets: dict[str, np.ndarray] = {}
     values: dict[str, dict[str, np.ndarray]] = {}
-    for key, array in arrays.items():
+    weights: dict[int, np.ndarray] = {}
+    for key, column in columns.items():
         kind, _, name = key.partition("/")
-        if kind == _SET:
-            sets[name] = array.astype(np.int64)
-            continue
         metric, _, horizon = name.partition("/")
-        if kind != _VALUE or not _HORIZON_KEY.match(horizon) or array.shape != ids.shape:
-            raise ResultError(f"{npz}: array {key!r} is not value/<metric>/<horizon> of one "
-                              "value per instance; re-run the predictor")
-        values.setdefault(metric, {})[horizon] = array
+        if kind == _SET and column.dtype == bool:
+            sets[name] = np.flatnonzero(column)
+        elif kind == _WEIGHT and name.isdigit() and column.dtype == np.float32:
+            weights[int(name)] = column
+        elif kind == _VALUE and _HORIZON_KEY.match(horizon) and column.dtype == np.float32:
+            values.setdefault(metric, {})[horizon] = column
+        else:
+            raise ResultError(f"{target}: column {key!r} is not one of set/<name>, "
+                              "value/<metric>/<horizon> or weight/<k>; re-run the predictor")
     ordered = {}
     for name in record.evaluations:
         rows = None if name == "full" else sets.get(name)
         size = len(ids) if rows is None else len(rows)
-        if name != "full" and rows is None or size != record.evaluations[name].n or \
-                rows is not None and len(rows) and not 0 <= rows.min() <= rows.max() < len(ids):
-            raise ResultError(f"{npz}: evaluation set {name!r} does not hold the "
+        if name != "full" and rows is None or size != record.evaluations[name].n:
+            raise ResultError(f"{target}: evaluation set {name!r} does not hold the "
                               f"{record.evaluations[name].n} instances {Path(path).name} "
                               "counts; re-run the predictor")
         ordered[name] = rows
-    return InstanceTable(ids, peds, values, ordered, weights,
+    if sorted(weights) != list(range(len(weights))) or bool(weights) != (closest is not None):
+        raise ResultError(f"{target}: mode weights weight/0..weight/K-1 and the closest mode "
+                          "come together; re-run the predictor")
+    stacked = np.stack([weights[k] for k in range(len(weights))], axis=1) if weights else None
+    return InstanceTable(ids, peds, values, ordered, stacked,
                          None if closest is None else closest.astype(np.int64))
 
 
@@ -626,6 +703,7 @@ def validate_record(record: Any, *, source: str) -> None:
     need(predictor, "config", dict, "predictor.")
     may(predictor, "checkpoint_sha256", str, "predictor.")
     may(predictor, "modes", int, "predictor.")
+    may(predictor, "parameters", int, "predictor.")
     for key in ("inputs", "requires"):
         names = may(predictor, key, list, "predictor.")
         if names is not None and not all(isinstance(i, str) for i in names):
@@ -667,7 +745,8 @@ def validate_record(record: Any, *, source: str) -> None:
         need(runtime, "instances_per_s", number, "runtime.")
     for key in ("train_s", "total_s"):
         may(runtime, key, number, "runtime.")
-    may(runtime, "device", str, "runtime.")
+    for key in ("device", "hardware"):
+        may(runtime, key, str, "runtime.")
     may(record, "seed", int, "")
     entry = may(record, "per_instance", dict, "")
     if entry is not None:

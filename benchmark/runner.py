@@ -34,8 +34,10 @@ from benchmark.results import (
     PredictorEntry,
     Record,
     Runtime,
+    hardware,
     horizon_key,
     record_path,
+    stored,
     write_record,
 )
 
@@ -199,13 +201,26 @@ def score(dataset: Dataset, predictor: Any, name: str, *, progress: bool = True,
     return Scores(values, predict_s, modes, np.concatenate(weights), np.concatenate(closest))
 
 
+def parameter_count(predictor: object) -> int | None:
+    """The predictor's ``parameter_count`` (learned parameters, protocol §3) when it gives
+    a whole number ≥ 0; None when it gives none or something else (a record field, never a
+    reason to fail a run)."""
+    try:
+        count = getattr(predictor, "parameter_count", None)
+    except Exception:  # noqa: BLE001 - a plugin's property may raise anything
+        return None
+    if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 0:
+        return None
+    return int(count)
+
+
 def instance_table(scores: Scores, dataset: Dataset) -> InstanceTable:
-    """The per-instance values of the test split as a record stores them: float32 values
-    (the record's numbers are computed from these, so a reader recomputes them exactly),
-    each instance's pedestrian, the evaluation sets as rows, and the mode weights with the
-    closest mode for the calibration."""
+    """The per-instance values of the test split as a record stores them
+    (:func:`benchmark.results.stored`: the record's numbers are computed from these, so a
+    reader recomputes them exactly), each instance's pedestrian, the evaluation sets as rows,
+    and the mode weights with the closest mode for the calibration."""
     split = dataset.split("test")
-    values = {metric: {horizon_key(h): np.asarray(by_step[step], dtype=np.float32)
+    values = {metric: {horizon_key(h): stored(by_step[step])
                        for h, step in zip(dataset.horizons_s, dataset.horizon_steps,
                                           strict=True)}
               for metric, by_step in scores.values.items()}
@@ -213,7 +228,7 @@ def instance_table(scores: Scores, dataset: Dataset) -> InstanceTable:
     return InstanceTable(
         split.instance_ids, split.pedestrian_ids, values,
         {subset: dataset.evaluation_rows(subset) for subset in dataset.evaluation_sets},
-        np.asarray(scores.weights, dtype=np.float32) if multimodal else None,
+        stored(scores.weights) if multimodal else None,
         scores.closest if multimodal else None)
 
 
@@ -246,6 +261,7 @@ def run(cfg: RunConfig, dataset: Dataset | None = None) -> RunOutcome:
             inputs=tuple(sorted(predictor.inputs)),
             modes=scores.modes,
             requires=tuple(sorted(requirements(predictor))) or None,
+            parameters=parameter_count(predictor),
         ),
         dataset=DatasetEntry(dataset.name, dataset.fingerprint, "test",
                              horizons_s=tuple(dataset.horizons_s), rate_hz=dataset.rate_hz),
@@ -253,10 +269,11 @@ def run(cfg: RunConfig, dataset: Dataset | None = None) -> RunOutcome:
         runtime=Runtime(
             predict_s=round(predict_s, 6),
             instances_per_s=round(n / predict_s, 1) if predict_s > 0 else None,
-            train_s=round(checkpoint.train_s, 3) if checkpoint and checkpoint.trained_now
-            else None,
+            train_s=None if checkpoint is None or checkpoint.train_s is None
+            else round(checkpoint.train_s, 3),
             total_s=round(time.perf_counter() - started, 3),
             device=str(getattr(predictor, "device", "cpu")),
+            hardware=hardware(),
         ),
         seed=cfg.seed if checkpoint else 0,
         pedbench_version=__version__,

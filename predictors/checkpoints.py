@@ -171,6 +171,14 @@ class CheckpointedModel:
     def build_network(self, grid: TimeGrid) -> nn.Module:
         raise NotImplementedError
 
+    @property
+    def parameter_count(self) -> int | None:
+        """Learned parameters of the network (None before ``fit`` or ``load``); a
+        submission's provenance states it."""
+        if self.network is None:
+            return None
+        return sum(p.numel() for p in self.network.parameters())
+
     def _require_trained(self) -> tuple[nn.Module, TimeGrid]:
         if self.network is None or self.grid is None:
             raise CheckpointError(f"predictor {self.name!r} has no weights yet; call fit() or "

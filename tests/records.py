@@ -8,7 +8,11 @@ import numpy as np
 
 from benchmark.compare import RunGroup
 from benchmark.metrics import METRICS
-from benchmark.results import SCHEMA_VERSION, InstanceTable, Record
+from benchmark.results import SCHEMA_VERSION, VALUE_BITS, InstanceTable, Record, stored
+
+#: Relative tolerance for a number computed from stored per-instance values (results.stored
+#: rounds each to VALUE_BITS significant bits).
+STORED_REL = 2.0 ** -VALUE_BITS
 
 
 def make_record(
@@ -95,7 +99,8 @@ def table_of(record: Record, *, pedestrian_every: int = 2) -> InstanceTable:
                 v = np.nan if estimate.value is None else estimate.value
                 column[rows_of[subset]] = v * v if rms else v
     ids = np.arange(total, dtype=np.int64)
-    return InstanceTable(ids, ids // pedestrian_every, values, sets)
+    stored_values = {m: {h: stored(v) for h, v in by_h.items()} for m, by_h in values.items()}
+    return InstanceTable(ids, ids // pedestrian_every, stored_values, sets)
 
 
 def groups_of(records: list) -> dict[str, list[RunGroup]]:

@@ -321,8 +321,8 @@ def test_seeds_on_a_dask_cluster_give_the_records_of_one_process(capsys, dataset
                                str(results), *extra)
         assert code == 0, err
         assert "pedbench: ran 2 of 2" in err
-        runs[how] = {p.name: p.read_bytes() for p in (results / "tiny").glob("*.npz")}
-    assert sorted(runs["alone"]) == ["dipa.instances.npz", "dipa@seed-1.instances.npz"]
+        runs[how] = {p.name: p.read_bytes() for p in (results / "tiny").glob("*.parquet")}
+    assert sorted(runs["alone"]) == ["dipa.instances.parquet", "dipa@seed-1.instances.parquet"]
     assert runs["alone"] == runs["dask"]
 
 
@@ -333,7 +333,7 @@ def test_the_leaderboard_refuses_a_record_whose_per_instance_file_is_gone(capsys
     results = tmp_path / "results"
     assert _main(capsys, "run", "--predictor", "cv", "--dataset", str(dataset), "--results",
                  str(results))[0] == 0
-    (results / "tiny" / "cv.instances.npz").unlink()
+    (results / "tiny" / "cv.instances.parquet").unlink()
     code, _, err = _main(capsys, "leaderboard", "--results", str(results), "--out",
                          str(tmp_path / "board"), "--no-figures")
-    assert code == 1 and "cv.instances.npz: per-instance values missing" in err
+    assert code == 1 and "cv.instances.parquet: per-instance values missing" in err

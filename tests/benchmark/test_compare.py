@@ -11,8 +11,8 @@ import pytest
 
 from benchmark import bootstrap, compare, estimates
 from benchmark.errors import ResultError
-from benchmark.results import InstanceTable, PredictorEntry, record_path, write_record
-from tests.records import make_record, typed
+from benchmark.results import InstanceTable, PredictorEntry, record_path, stored, write_record
+from tests.records import STORED_REL, make_record, typed
 
 N = 60
 HORIZONS = ("1.0", "2.0", "3.0")
@@ -30,7 +30,7 @@ def _store(tmp_path, name, values, *, unimodal, fingerprint="f" * 64, ids=None,
             **{s: np.arange(N)[rows] for s, rows in (extra or {}).items()}}
     people = ids if pedestrians is None else pedestrians
     table = InstanceTable(ids, np.asarray(people, np.int64),
-                          {m: {h: np.asarray(values, np.float32) for h in HORIZONS}
+                          {m: {h: stored(values) for h in HORIZONS}
                            for m in names}, sets)
     record = typed(make_record(name, {m: [1.0, 1.0, 1.0] for m in names},
                                fingerprint=fingerprint,
@@ -60,7 +60,8 @@ def test_unimodal_stand_ins_and_the_note(tmp_path):
     assert {d.metric for d in diffs} == {"predRMS", "minADE", "minFDE", "expRMS"}
     ade = next(d for d in diffs if d.metric == "minADE" and d.horizon == "3.0")
     assert (ade.metric_a, ade.metric_b) == ("minADE", "ADE")
-    assert ade.difference == pytest.approx(-0.5) and ade.ci95 == pytest.approx((-0.5, -0.5))
+    assert ade.difference == pytest.approx(-0.5, rel=4 * STORED_REL)
+    assert ade.ci95 == pytest.approx((-0.5, -0.5), rel=4 * STORED_REL)
     note = compare.stand_in_note(diffs, "dipa", "cv")
     assert "cv's RMS stands for predRMS" in note and "cv's ADE stands for minADE" in note
 
@@ -171,7 +172,7 @@ def test_seeds_form_a_run_group_and_paired_seeds_cancel_a_shared_offset(tmp_path
     cells = {"metric_names": ["minADE"], "horizons": [3.0], "subsets": ["full"]}
     (paired,) = compare.compare(app_net, dipa, **cells)
     (unpaired,) = compare.compare(other, dipa, **cells)
-    assert paired.seeds == (3, 3) and paired.difference == pytest.approx(-0.1, abs=1e-6)
+    assert paired.seeds == (3, 3) and paired.difference == pytest.approx(-0.1, abs=4 * STORED_REL)
     assert paired.ci95[1] - paired.ci95[0] < 0.01 < unpaired.ci95[1] - unpaired.ci95[0]
     assert compare.seed_note(app_net, dipa) is None
 

@@ -13,6 +13,7 @@ import pytest
 from benchmark.errors import ResultError
 from benchmark.fileio import dumps_json
 from benchmark.results import (
+    VALUE_BITS,
     InstanceTable,
     check_dataset,
     instances_path,
@@ -21,6 +22,7 @@ from benchmark.results import (
     read_record,
     read_table,
     record_path,
+    stored,
     validate_record,
     write_record,
 )
@@ -32,8 +34,30 @@ COMMITTED = sorted((Path(__file__).resolve().parents[2] / "leaderboard" / "recor
 
 def _instances(n: int = 4) -> InstanceTable:
     ids = np.arange(n, dtype=np.int64)
-    return InstanceTable(ids, ids // 2, {"RMS": {"1.0": np.linspace(0, 1, n)}},
+    return InstanceTable(ids, ids // 2, {"RMS": {"1.0": stored(np.linspace(0, 1, n))}},
                          {"full": None, "motion_changes": np.array([0, 1])})
+
+
+def test_stored_values_keep_value_bits_and_are_rounded_once():
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.lognormal(0, 4, 10_000), -rng.lognormal(0, 4, 10_000)])
+    kept = stored(x)
+    assert kept.dtype == np.float32
+    assert np.max(np.abs(kept / x.astype(np.float32) - 1)) <= 2.0 ** -VALUE_BITS
+    np.testing.assert_array_equal(stored(kept), kept)
+    assert abs(np.mean(kept / x - 1)) < 1e-6  # to nearest: no drift of a mean
+    special = stored(np.array([0.0, np.inf, -np.inf, np.nan, 1.0]))
+    np.testing.assert_array_equal(special, [0.0, np.inf, -np.inf, np.nan, 1.0])
+
+
+def test_values_not_rounded_as_stored_are_refused(tmp_path):
+    record = typed(make_record("cv", {"RMS": [0.2, 0.5, 0.8]}, n=(4, 2)))
+    ids = np.arange(4, dtype=np.int64)
+    raw = InstanceTable(ids, ids, {"RMS": {"1.0": np.float32([0.1, 0.2, 0.3, 1 / 3])}},
+                        {"full": None, "motion_changes": np.array([0, 1])})
+    with pytest.raises(ResultError, match=r"column 'value/RMS/1.0' is not rounded"):
+        write_record(record_path(tmp_path, "synthetic", "cv"), record, raw)
+    assert not list(tmp_path.rglob("*.*"))
 
 
 def test_round_trip(tmp_path):
@@ -42,16 +66,16 @@ def test_round_trip(tmp_path):
     written = write_record(path, record, _instances())
     back = read_record(path)
     assert back == written and back.evaluations == record.evaluations
-    assert back.per_instance.file == "cv.instances.npz"
+    assert back.per_instance.file == "cv.instances.parquet"
     arrays = read_instances(path, back)
     assert list(arrays) == ["full", "motion_changes"]
     np.testing.assert_array_equal(arrays["full"].of("RMS", "1.0"),
-                                  np.linspace(0, 1, 4).astype(np.float32))
+                                  stored(np.linspace(0, 1, 4)))
     assert arrays["full"].of("RMS", "1.0").dtype == np.float32
     np.testing.assert_array_equal(arrays["motion_changes"].instance_ids, [0, 1])
     np.testing.assert_array_equal(arrays["motion_changes"].pedestrian_ids, [0, 0])
     np.testing.assert_array_equal(arrays["motion_changes"].of("RMS", "1.0"),
-                                  np.float32([0, 1 / 3]))
+                                  stored(np.float32([0, 1 / 3])))
     assert arrays["full"].metric_names == {"RMS"} and arrays["full"].horizons == ("1.0",)
     assert [p.name for p, _ in load_records(tmp_path)] == ["cv.json"]
     assert not [p for p in path.parent.iterdir() if p.name.startswith(".")]

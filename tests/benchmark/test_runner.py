@@ -16,6 +16,7 @@ from benchmark.protocol import Forecast, ForecastError, History
 from benchmark.registry import PluginInfo
 from benchmark.results import read_instances, read_record
 from tests.helpers import write_tiny_dataset
+from tests.records import STORED_REL
 
 PLUGIN = PluginInfo(name="fake", value="tests:Fake", distribution="fake-dist", version="9.9")
 
@@ -279,13 +280,13 @@ def test_calibration_of_mode_weights_per_evaluation_set(with_sets, tmp_path, mon
     full = record.full.calibration
     n = record.full.n
     assert full.horizon == "3.0"
-    assert full.ece == pytest.approx(0.2)
+    assert full.ece == pytest.approx(0.2, rel=STORED_REL)
     assert full.count == (0, 0, n, 0, 0, 0, 0, 0, n, 0)
-    assert full.confidence[8] == pytest.approx(0.8)
+    assert full.confidence[8] == pytest.approx(0.8, rel=STORED_REL)
     assert full.accuracy[8] == 1.0 and full.accuracy[2] == 0.0
     assert full.accuracy[0] is None  # an empty bin
     initiation = record.evaluations["initiation"].calibration
-    assert initiation.count[8] == 10 and initiation.ece == pytest.approx(0.2)
+    assert initiation.count[8] == 10 and initiation.ece == pytest.approx(0.2, rel=STORED_REL)
     empty = record.evaluations["late_start"].calibration
     assert empty.ece is None and empty.count == (0,) * 10
 
