@@ -41,6 +41,10 @@ INSTANCES_SUFFIX = ".instances.parquet"
 #: rounding of at most 2^-13 (1.2e-4), far below the two decimals a table shows, which
 #: makes the values compress to about half (DESIGN §8's size budget for 3 seeds).
 VALUE_BITS = 12
+#: Where a record's forecasts came from (``predictor.source``): a plugin pedbench ran, or a
+#: forecast file made elsewhere and scored with ``pedbench score``.
+PLUGIN, FORECASTS = "plugin", "forecasts"
+SOURCES = (PLUGIN, FORECASTS)
 #: Between a predictor's name and its seed in the file name of a record of seed s > 0.
 SEED_SEPARATOR = "@seed-"
 #: The evaluation sets every dataset has, in table order; a dataset may declare more, which
@@ -188,11 +192,13 @@ class Evaluation:
 class PredictorEntry:
     """Which predictor made the record: its name, the distribution and version that provided
     it, its full config, its checkpoint's hash (None for predictors that do not learn), its
-    inputs, its number of modes K and, where it says (``parameter_count``), how many
-    learned parameters it has."""
+    inputs, its number of modes K, where it says (``parameter_count``) how many learned
+    parameters it has, and where the forecasts came from (:data:`SOURCES`: a plugin that
+    pedbench ran, or a forecast file scored with ``pedbench score``; None reads as a
+    plugin)."""
 
     OPTIONAL: ClassVar[tuple[str, ...]] = ("checkpoint_sha256", "inputs", "modes", "requires",
-                                           "parameters")
+                                           "parameters", "source")
 
     name: str
     distribution: str
@@ -203,6 +209,7 @@ class PredictorEntry:
     modes: int | None = None
     requires: tuple[str, ...] | None = None  # predictors whose training this one builds on
     parameters: int | None = None
+    source: str | None = None
     omitted: frozenset[str] = field(default=frozenset(), repr=False, compare=False)
 
     @classmethod
@@ -211,7 +218,12 @@ class PredictorEntry:
         return cls(data["name"], data["distribution"], data["version"], data["config"],
                    data.get("checkpoint_sha256"), None if inputs is None else tuple(inputs),
                    data.get("modes"), None if requires is None else tuple(requires),
-                   data.get("parameters"), _omitted(cls, data))
+                   data.get("parameters"), data.get("source"), _omitted(cls, data))
+
+    @property
+    def from_forecasts(self) -> bool:
+        """Whether the record scores a forecast file rather than a plugin pedbench ran."""
+        return self.source == FORECASTS
 
     def to_json(self) -> dict[str, Any]:
         return _without_omitted({
@@ -219,7 +231,7 @@ class PredictorEntry:
             "config": dict(self.config), "checkpoint_sha256": self.checkpoint_sha256,
             "inputs": None if self.inputs is None else list(self.inputs), "modes": self.modes,
             "requires": None if self.requires is None else list(self.requires),
-            "parameters": self.parameters,
+            "parameters": self.parameters, "source": self.source,
         }, self.omitted)
 
 
@@ -704,6 +716,9 @@ def validate_record(record: Any, *, source: str) -> None:
     may(predictor, "checkpoint_sha256", str, "predictor.")
     may(predictor, "modes", int, "predictor.")
     may(predictor, "parameters", int, "predictor.")
+    if may(predictor, "source", str, "predictor.") not in (None, *SOURCES):
+        raise ResultError(f"{source}: field predictor.'source' is {predictor['source']!r}; "
+                          f"expected one of {', '.join(SOURCES)}")
     for key in ("inputs", "requires"):
         names = may(predictor, key, list, "predictor.")
         if names is not None and not all(isinstance(i, str) for i in names):

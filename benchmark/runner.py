@@ -28,6 +28,7 @@ from benchmark.data.format import Dataset, Split
 from benchmark.errors import PedbenchError
 from benchmark.protocol import Forecast, is_trainable, requirements, validate_forecast
 from benchmark.results import (
+    PLUGIN,
     DatasetEntry,
     Evaluation,
     InstanceTable,
@@ -262,6 +263,7 @@ def run(cfg: RunConfig, dataset: Dataset | None = None) -> RunOutcome:
             modes=scores.modes,
             requires=tuple(sorted(requirements(predictor))) or None,
             parameters=parameter_count(predictor),
+            source=PLUGIN,
         ),
         dataset=DatasetEntry(dataset.name, dataset.fingerprint, "test",
                              horizons_s=tuple(dataset.horizons_s), rate_hz=dataset.rate_hz),
