@@ -24,7 +24,7 @@ import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NoReturn
 
 import numpy as np
 import pyarrow as pa
@@ -98,6 +98,72 @@ def _without_omitted(out: dict[str, Any], omitted: frozenset[str]) -> dict[str, 
     return {k: v for k, v in out.items() if not (k in omitted and v is None)}
 
 
+_NUMBER = (int, float)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, _NUMBER) and not isinstance(value, bool)
+
+
+class _Fields:
+    """One JSON object of a record, read field by field, each field checked as it is read:
+    the ``from_json`` of the record's dataclasses are the schema's one definition, and an
+    error names the source, the field's path (``where``) and what is wrong."""
+
+    def __init__(self, data: Any, where: str, source: str):
+        if not isinstance(data, dict):
+            raise ResultError(f"{source}: field {where.rstrip('.') or 'record'} must be an "
+                              "object")
+        self.data, self.where, self.source = data, where, source
+
+    def fail(self, message: str) -> NoReturn:
+        raise ResultError(f"{self.source}: {message}")
+
+    def need(self, key: str, kind: type | tuple[type, ...]) -> Any:
+        if key not in self.data:
+            self.fail(f"field {self.where}{key!r} is missing")
+        return self._checked(key, self.data[key], kind)
+
+    def may(self, key: str, kind: type | tuple[type, ...]) -> Any:
+        value = self.data.get(key)
+        return None if value is None else self._checked(key, value, kind)
+
+    def names(self, key: str) -> tuple[str, ...] | None:
+        """An optional list of names."""
+        names = self.may(key, list)
+        if names is not None and not all(isinstance(n, str) for n in names):
+            self.fail(f"field {self.where}{key!r} must list names")
+        return None if names is None else tuple(names)
+
+    def child(self, key: str) -> _Fields:
+        return _Fields(self.need(key, dict), f"{self.where}{key}.", self.source)
+
+    def _checked(self, key: str, value: Any, kind: type | tuple[type, ...]) -> Any:
+        if not isinstance(value, kind) or isinstance(value, bool) and kind is not bool:
+            self.fail(f"field {self.where}{key!r} has the wrong type")
+        return value
+
+
+def _interval(value: Any, fields: _Fields, where: str) -> tuple[float | None, float | None]:
+    if not (isinstance(value, list) and len(value) == 2
+            and all(v is None or _is_number(v) for v in value)):
+        fields.fail(f"{where} is not [lo, hi]")
+    return value[0], value[1]
+
+
+def _horizons(by_horizon: Any, fields: _Fields, where: str) -> dict[str, float | None]:
+    """metric -> value by horizon key; null stands for a value that is not finite (JSON
+    has no infinity)."""
+    if not isinstance(by_horizon, dict) or not by_horizon:
+        fields.fail(f"{where} must map horizons to values")
+    for key, value in by_horizon.items():
+        if not _HORIZON_KEY.match(key):
+            fields.fail(f"{where} has horizon key {key!r}; expected e.g. '3.0'")
+        if value is not None and not _is_number(value):
+            fields.fail(f"{where}.{key} is not a number")
+    return by_horizon
+
+
 @dataclass(frozen=True)
 class Estimate:
     """One metric at one horizon over an evaluation set: its value and 95 % bootstrap
@@ -124,12 +190,40 @@ class Calibration:
     omitted: frozenset[str] = field(default=frozenset(), repr=False, compare=False)
 
     @classmethod
-    def from_json(cls, data: Mapping[str, Any]) -> Calibration:
-        bins = data["bins"]
+    def from_json(cls, data: Any, *, source: str = "record",
+                  where: str = "calibration") -> Calibration:
+        """``{"horizon": "3.0", "ece": x, "ece_ci95": [lo, hi], "bins": {"count": [...],
+        "confidence": [...], "accuracy": [...]}}``; ece, confidence and accuracy may be
+        null (no pairs)."""
+        if not isinstance(data, dict):
+            raise ResultError(f"{source}: {where} must be null or an object")
+        fields = _Fields(data, f"{where}.", source)
+        horizon = data.get("horizon")
+        if not isinstance(horizon, str) or not _HORIZON_KEY.match(horizon):
+            fields.fail(f"{where}.horizon is {horizon!r}; expected e.g. '3.0'")
+        ece = data.get("ece", "missing")
+        if ece is not None and not (_is_number(ece) and 0.0 <= ece <= 1.0 + _WEIGHT_SLACK):
+            fields.fail(f"{where}.ece is {ece!r}; expected a number in [0, 1]")
         ci = data.get("ece_ci95")
-        return cls(data["horizon"], data["ece"], tuple(bins["count"]),
-                   tuple(bins["confidence"]), tuple(bins["accuracy"]),
-                   None if ci is None else tuple(ci), _omitted(cls, data))
+        if ci is not None:
+            ci = _interval(ci, fields, f"{where}.ece_ci95")
+        bins = data.get("bins")
+        if not isinstance(bins, dict):
+            fields.fail(f"{where}.bins is missing")
+        columns = [bins.get(k) for k in ("count", "confidence", "accuracy")]
+        if not all(isinstance(c, list) for c in columns) or len({len(c) for c in columns}) != 1 \
+                or not columns[0]:
+            fields.fail(f"{where}.bins must hold count, confidence and accuracy lists of one "
+                        "length")
+        if not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0
+                   for c in columns[0]):
+            fields.fail(f"{where}.bins.count must hold counts")
+        for name, column in zip(("confidence", "accuracy"), columns[1:], strict=True):
+            if not all(v is None or _is_number(v) and 0.0 <= v <= 1.0 + _WEIGHT_SLACK
+                       for v in column):
+                fields.fail(f"{where}.bins.{name} must hold fractions or null")
+        return cls(horizon, ece, tuple(columns[0]), tuple(columns[1]), tuple(columns[2]), ci,
+                   _omitted(cls, data))
 
     def to_json(self) -> dict[str, Any]:
         return _without_omitted({
@@ -167,14 +261,30 @@ class Evaluation:
         return None if estimate is None else estimate.value
 
     @classmethod
-    def from_json(cls, data: Mapping[str, Any]) -> Evaluation:
-        metrics = {name: {h: Estimate(v, tuple(data["ci95"][name][h]))
-                          for h, v in by_h.items()}
-                   for name, by_h in data["metrics"].items()}
+    def from_json(cls, data: Any, *, source: str = "record",
+                  where: str = "evaluations.full.") -> Evaluation:
+        fields = _Fields(data, where, source)
+        n = fields.need("n", int)
+        if n < 0:
+            fields.fail(f"{where}n is negative")
+        pedestrians = fields.may("pedestrians", int)
+        if (pedestrians or 0) > n:
+            fields.fail(f"{where}pedestrians exceeds n")
+        intervals = fields.child("ci95")
+        metrics = {}
+        for metric, by_h in fields.need("metrics", dict).items():
+            _horizons(by_h, fields, f"{where}metrics.{metric}")
+            ci = intervals.need(metric, dict)
+            if set(ci) != set(by_h):
+                fields.fail(f"{where}ci95.{metric} has horizons {sorted(ci)}, its metric "
+                            f"{sorted(by_h)}")
+            metrics[metric] = {h: Estimate(v, _interval(ci[h], fields,
+                                                        f"{where}ci95.{metric}.{h}"))
+                               for h, v in by_h.items()}
         calibration = data.get("calibration")
-        return cls(data["n"], metrics,
-                   None if calibration is None else Calibration.from_json(calibration),
-                   data.get("pedestrians"), _omitted(cls, data))
+        return cls(n, metrics, None if calibration is None else Calibration.from_json(
+            calibration, source=source, where=f"{where}calibration"),
+            pedestrians, _omitted(cls, data))
 
     def to_json(self) -> dict[str, Any]:
         return _without_omitted({
@@ -213,12 +323,17 @@ class PredictorEntry:
     omitted: frozenset[str] = field(default=frozenset(), repr=False, compare=False)
 
     @classmethod
-    def from_json(cls, data: Mapping[str, Any]) -> PredictorEntry:
-        inputs, requires = data.get("inputs"), data.get("requires")
-        return cls(data["name"], data["distribution"], data["version"], data["config"],
-                   data.get("checkpoint_sha256"), None if inputs is None else tuple(inputs),
-                   data.get("modes"), None if requires is None else tuple(requires),
-                   data.get("parameters"), data.get("source"), _omitted(cls, data))
+    def from_json(cls, data: Any, *, source: str = "record") -> PredictorEntry:
+        fields = _Fields(data, "predictor.", source)
+        origin = fields.may("source", str)
+        if origin not in (None, *SOURCES):
+            fields.fail(f"field predictor.'source' is {origin!r}; expected one of "
+                        f"{', '.join(SOURCES)}")
+        return cls(fields.need("name", str), fields.need("distribution", str),
+                   fields.need("version", str), fields.need("config", dict),
+                   fields.may("checkpoint_sha256", str), fields.names("inputs"),
+                   fields.may("modes", int), fields.names("requires"),
+                   fields.may("parameters", int), origin, _omitted(cls, data))
 
     @property
     def from_forecasts(self) -> bool:
@@ -250,11 +365,14 @@ class DatasetEntry:
     omitted: frozenset[str] = field(default=frozenset(), repr=False, compare=False)
 
     @classmethod
-    def from_json(cls, data: Mapping[str, Any]) -> DatasetEntry:
-        horizons = data.get("horizons_s")
-        return cls(data["name"], data["fingerprint"], data["split"],
-                   None if horizons is None else tuple(horizons), data.get("rate_hz"),
-                   _omitted(cls, data))
+    def from_json(cls, data: Any, *, source: str = "record") -> DatasetEntry:
+        fields = _Fields(data, "dataset.", source)
+        horizons = fields.may("horizons_s", list)
+        if horizons is not None and not all(_is_number(h) for h in horizons):
+            fields.fail("field dataset.'horizons_s' must list seconds")
+        return cls(fields.need("name", str), fields.need("fingerprint", str),
+                   fields.need("split", str), None if horizons is None else tuple(horizons),
+                   fields.may("rate_hz", _NUMBER), _omitted(cls, data))
 
     def to_json(self) -> dict[str, Any]:
         return _without_omitted({
@@ -281,10 +399,15 @@ class Runtime:
     omitted: frozenset[str] = field(default=frozenset(), repr=False, compare=False)
 
     @classmethod
-    def from_json(cls, data: Mapping[str, Any]) -> Runtime:
-        return cls(data["predict_s"], data["instances_per_s"], data.get("train_s"),
-                   data.get("total_s"), data.get("device"), data.get("hardware"),
-                   _omitted(cls, data))
+    def from_json(cls, data: Any, *, source: str = "record") -> Runtime:
+        fields = _Fields(data, "runtime.", source)
+        predict_s = fields.need("predict_s", _NUMBER)
+        # null: no predict time was measured
+        rate = fields.need("instances_per_s", _NUMBER) if data.get("instances_per_s", 0) \
+            is not None else None
+        return cls(predict_s, rate, fields.may("train_s", _NUMBER),
+                   fields.may("total_s", _NUMBER), fields.may("device", str),
+                   fields.may("hardware", str), _omitted(cls, data))
 
     def to_json(self) -> dict[str, Any]:
         return _without_omitted({
@@ -361,23 +484,31 @@ class Record:
 
     @classmethod
     def from_json(cls, data: Any, *, source: str = "record") -> Record:
-        """Validate ``data`` (the parsed JSON) and build the record; raises ResultError
-        naming ``source`` and the first bad field."""
-        validate_record(data, source=source)
-        entry = data.get("per_instance")
-        return cls(
-            PredictorEntry.from_json(data["predictor"]),
-            DatasetEntry.from_json(data["dataset"]),
-            {s: Evaluation.from_json(data["evaluations"][s])
-             for s in ordered_sets(data["evaluations"])},
-            Runtime.from_json(data["runtime"]),
-            data["pedbench_version"],
-            data["created"],
-            data.get("seed"),
-            None if entry is None else PerInstanceFile(entry["file"], entry["sha256"]),
-            data["schema"],
-            _omitted(cls, data),
-        )
+        """Check ``data`` (the parsed JSON) against DESIGN §8 and build the record; raises
+        ResultError naming ``source`` and the first bad field."""
+        fields = _Fields(data, "", source)
+        schema = fields.need("schema", int)
+        if schema != SCHEMA_VERSION:
+            hint = ("; rewrite it with 'pedbench upgrade-records --results DIR'"
+                    if schema < SCHEMA_VERSION else "")
+            fields.fail(f"schema {schema!r}, this pedbench reads schema {SCHEMA_VERSION}{hint}")
+        predictor = PredictorEntry.from_json(fields.need("predictor", dict), source=source)
+        dataset = DatasetEntry.from_json(fields.need("dataset", dict), source=source)
+        sets = fields.child("evaluations")
+        for subset in EVALUATION_SETS:
+            sets.need(subset, dict)
+        evaluations = {s: Evaluation.from_json(sets.need(s, dict), source=source,
+                                               where=f"evaluations.{s}.")
+                       for s in ordered_sets(sets.data)}
+        runtime = Runtime.from_json(fields.need("runtime", dict), source=source)
+        seed = fields.may("seed", int)
+        entry = fields.may("per_instance", dict)
+        if entry is not None:
+            files = _Fields(entry, "per_instance.", source)
+            entry = PerInstanceFile(files.need("file", str), files.need("sha256", str))
+        return cls(predictor, dataset, evaluations, runtime,
+                   fields.need("pedbench_version", str), fields.need("created", str), seed,
+                   entry, schema, _omitted(cls, data))
 
     def to_json(self) -> dict[str, Any]:
         per_instance = self.per_instance
@@ -687,131 +818,6 @@ def check_dataset(record: Record, dataset_name: str, fingerprint: str, source: s
 
 
 def validate_record(record: Any, *, source: str) -> None:
-    """Check the layout of DESIGN §8; raises ResultError naming the first bad field."""
-
-    def need(mapping: Any, key: str, kind: type | tuple[type, ...], where: str) -> Any:
-        if not isinstance(mapping, dict) or key not in mapping:
-            raise ResultError(f"{source}: field {where}{key!r} is missing")
-        return check(mapping[key], key, kind, where)
-
-    def may(mapping: dict, key: str, kind: type | tuple[type, ...], where: str) -> Any:
-        value = mapping.get(key)
-        return None if value is None else check(value, key, kind, where)
-
-    def check(value: Any, key: str, kind: type | tuple[type, ...], where: str) -> Any:
-        if not isinstance(value, kind) or isinstance(value, bool) and kind is not bool:
-            raise ResultError(f"{source}: field {where}{key!r} has the wrong type")
-        return value
-
-    number = (int, float)
-    if need(record, "schema", int, "") != SCHEMA_VERSION:
-        hint = ("; rewrite it with 'pedbench upgrade-records --results DIR'"
-                if record["schema"] < SCHEMA_VERSION else "")
-        raise ResultError(f"{source}: schema {record['schema']!r}, this pedbench reads schema "
-                          f"{SCHEMA_VERSION}{hint}")
-    predictor = need(record, "predictor", dict, "")
-    for key in ("name", "distribution", "version"):
-        need(predictor, key, str, "predictor.")
-    need(predictor, "config", dict, "predictor.")
-    may(predictor, "checkpoint_sha256", str, "predictor.")
-    may(predictor, "modes", int, "predictor.")
-    may(predictor, "parameters", int, "predictor.")
-    if may(predictor, "source", str, "predictor.") not in (None, *SOURCES):
-        raise ResultError(f"{source}: field predictor.'source' is {predictor['source']!r}; "
-                          f"expected one of {', '.join(SOURCES)}")
-    for key in ("inputs", "requires"):
-        names = may(predictor, key, list, "predictor.")
-        if names is not None and not all(isinstance(i, str) for i in names):
-            raise ResultError(f"{source}: field predictor.{key!r} must list names")
-    dataset = need(record, "dataset", dict, "")
-    for key in ("name", "fingerprint", "split"):
-        need(dataset, key, str, "dataset.")
-    horizons = may(dataset, "horizons_s", list, "dataset.")
-    if horizons is not None and not all(_is_number(h) for h in horizons):
-        raise ResultError(f"{source}: field dataset.'horizons_s' must list seconds")
-    may(dataset, "rate_hz", number, "dataset.")
-    evaluations = need(record, "evaluations", dict, "")
-    for subset in EVALUATION_SETS:
-        need(evaluations, subset, dict, "evaluations.")
-    for subset in ordered_sets(evaluations):
-        block = need(evaluations, subset, dict, "evaluations.")
-        where = f"evaluations.{subset}."
-        if need(block, "n", int, where) < 0:
-            raise ResultError(f"{source}: {where}n is negative")
-        if (may(block, "pedestrians", int, where) or 0) > block["n"]:
-            raise ResultError(f"{source}: {where}pedestrians exceeds n")
-        metrics = need(block, "metrics", dict, where)
-        intervals = need(block, "ci95", dict, where)
-        for metric, by_horizon in metrics.items():
-            _check_horizons(by_horizon, f"{where}metrics.{metric}", source)
-            ci = need(intervals, metric, dict, f"{where}ci95.")
-            if set(ci) != set(by_horizon):
-                raise ResultError(f"{source}: {where}ci95.{metric} has horizons "
-                                  f"{sorted(ci)}, its metric {sorted(by_horizon)}")
-            for key, value in ci.items():
-                if not (isinstance(value, list) and len(value) == 2
-                        and all(v is None or _is_number(v) for v in value)):
-                    raise ResultError(f"{source}: {where}ci95.{metric}.{key} is not [lo, hi]")
-        if block.get("calibration") is not None:
-            _check_calibration(block["calibration"], f"{where}calibration", source)
-    runtime = need(record, "runtime", dict, "")
-    need(runtime, "predict_s", number, "runtime.")
-    if runtime.get("instances_per_s", 0) is not None:  # null: no predict time was measured
-        need(runtime, "instances_per_s", number, "runtime.")
-    for key in ("train_s", "total_s"):
-        may(runtime, key, number, "runtime.")
-    for key in ("device", "hardware"):
-        may(runtime, key, str, "runtime.")
-    may(record, "seed", int, "")
-    entry = may(record, "per_instance", dict, "")
-    if entry is not None:
-        need(entry, "file", str, "per_instance.")
-        need(entry, "sha256", str, "per_instance.")
-    need(record, "pedbench_version", str, "")
-    need(record, "created", str, "")
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
-def _check_calibration(calibration: Any, where: str, source: str) -> None:
-    """``{"horizon": "3.0", "ece": x, "bins": {"count": [...], "confidence": [...],
-    "accuracy": [...]}}``; ece, confidence and accuracy may be null (no pairs)."""
-    if not isinstance(calibration, dict):
-        raise ResultError(f"{source}: {where} must be null or an object")
-    horizon = calibration.get("horizon")
-    if not isinstance(horizon, str) or not _HORIZON_KEY.match(horizon):
-        raise ResultError(f"{source}: {where}.horizon is {horizon!r}; expected e.g. '3.0'")
-    ece = calibration.get("ece", "missing")
-    if ece is not None and not (_is_number(ece) and 0.0 <= ece <= 1.0 + _WEIGHT_SLACK):
-        raise ResultError(f"{source}: {where}.ece is {ece!r}; expected a number in [0, 1]")
-    ci = calibration.get("ece_ci95")
-    if ci is not None and not (isinstance(ci, list) and len(ci) == 2
-                               and all(v is None or _is_number(v) for v in ci)):
-        raise ResultError(f"{source}: {where}.ece_ci95 is not [lo, hi]")
-    bins = calibration.get("bins")
-    if not isinstance(bins, dict):
-        raise ResultError(f"{source}: {where}.bins is missing")
-    columns = [bins.get(k) for k in ("count", "confidence", "accuracy")]
-    if not all(isinstance(c, list) for c in columns) or len({len(c) for c in columns}) != 1 \
-            or not columns[0]:
-        raise ResultError(f"{source}: {where}.bins must hold count, confidence and accuracy "
-                          "lists of one length")
-    if not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in columns[0]):
-        raise ResultError(f"{source}: {where}.bins.count must hold counts")
-    for name, column in zip(("confidence", "accuracy"), columns[1:], strict=True):
-        if not all(v is None or _is_number(v) and 0.0 <= v <= 1.0 + _WEIGHT_SLACK
-                   for v in column):
-            raise ResultError(f"{source}: {where}.bins.{name} must hold fractions or null")
-
-
-def _check_horizons(by_horizon: Any, where: str, source: str) -> None:
-    if not isinstance(by_horizon, dict) or not by_horizon:
-        raise ResultError(f"{source}: {where} must map horizons to values")
-    for key, value in by_horizon.items():
-        if not _HORIZON_KEY.match(key):
-            raise ResultError(f"{source}: {where} has horizon key {key!r}; expected e.g. '3.0'")
-        # null stands for a value that is not finite (JSON has no infinity)
-        if value is not None and not _is_number(value):
-            raise ResultError(f"{source}: {where}.{key} is not a number")
+    """Check the layout of DESIGN §8 (:meth:`Record.from_json`, the schema's one
+    definition); raises ResultError naming the first bad field."""
+    Record.from_json(record, source=source)
