@@ -36,8 +36,13 @@ far-tail errors. The mixture is combined with logsumexp over modes, so a zero we
 
 brier-minFDE and MR follow Argoverse 2's motion-forecasting definitions: the closest mode
 k°_i is the one with the smallest final (step h) error, and MR counts a miss when that
-error exceeds :data:`MISS_THRESHOLD_M` (nuScenes prediction instead calls a miss the
-largest pointwise error over the horizon exceeding 2 m).
+error exceeds :data:`MISS_THRESHOLD_M`. The field has two other misses: nuScenes
+prediction calls a miss the largest pointwise error over steps 1..h exceeding 2 m, and
+Waymo's open motion dataset splits the error into lateral and longitudinal parts in the
+agent's heading frame, with thresholds that grow with the horizon and shrink at low speed.
+Argoverse 2's is the one kept: it is a function of minFDE's closest mode alone, so MR,
+minFDE and brier-minFDE describe the same mode, and a fixed 2 m needs no heading (a
+standing pedestrian has none).
 
 Mode-weight calibration (multimodal forecasts, K > 1, at one horizon step h, in practice the
 last horizon), with k°_i the closest mode at h as above. Every
@@ -103,10 +108,12 @@ class MetricInfo:
         multimodal: True for the metrics of multimodal forecasts.
         stand_in: the metric of the other kind that a comparison puts beside this one, as
             the paper's table does: for a multimodal metric, the unimodal one it equals when
-            K = 1 (RMS for predRMS); for a unimodal metric, the multimodal one it is compared
-            with (predRMS for RMS). None: nothing stands in (NLL; MR, whose unimodal
-            counterpart, the miss of the one mode, is not a unimodal metric here).
-        table: a row block of the leaderboard (the paper's Table I).
+            K = 1 (RMS for predRMS, FDE for brier-minFDE); for a unimodal metric, the
+            multimodal one it is compared with (predRMS for RMS). None: nothing stands in
+            (NLL; MR, whose K = 1 value, the share of FDE over 2 m, no unimodal record
+            stores).
+        table: a row block of the leaderboard (the paper's Table I, then the field's
+            brier-minFDE and MR).
     """
 
     name: str
@@ -135,9 +142,10 @@ METRICS: dict[str, MetricInfo] = {
         MetricInfo("expRMS", "m", True, 2, "rms", True, stand_in="RMS", table=True),
         MetricInfo("NLL", "nats", True, 2, "mean", True, table=True),
         # with one mode pi = 1, so brier-minFDE is FDE
-        MetricInfo("brier-minFDE", "m", True, 2, "mean", True, stand_in="FDE"),
-        # a unimodal miss rate is no metric of unimodal records, so MR has no stand-in
-        MetricInfo("MR", "", True, 3, "mean", True),
+        MetricInfo("brier-minFDE", "m", True, 2, "mean", True, stand_in="FDE", table=True),
+        # a unimodal miss rate is no metric of unimodal records, so MR has no stand-in;
+        # a fraction of instances, shown to 0.1 %
+        MetricInfo("MR", "", True, 3, "mean", True, table=True),
     )
 }  # fmt: skip
 #: Expected calibration error of the mode weights (:func:`mode_calibration`): not a mean of
@@ -151,7 +159,8 @@ MULTIMODAL_METRICS: tuple[str, ...] = tuple(m for m, i in METRICS.items() if i.m
 #: The unimodal metric that stands for a multimodal one against a unimodal predictor.
 UNIMODAL_STAND_INS: dict[str, str] = {
     m: i.stand_in for m, i in METRICS.items() if i.multimodal and i.stand_in is not None}
-#: The metrics of the leaderboard's row blocks, in display order.
+#: The metrics of the leaderboard's row blocks, in display order: the paper's Table I, then
+#: the field's brier-minFDE and MR.
 TABLE_METRICS: tuple[str, ...] = tuple(m for m, i in METRICS.items() if i.table)
 
 

@@ -319,6 +319,14 @@ def test_brier_min_fde_of_one_mode_is_its_fde() -> None:
             metrics.brier_min_fde(dists, np.ones((30, 1)), h), metrics.fde(dists, h))
 
 
+def test_miss_of_one_mode_is_its_fde_over_the_threshold() -> None:
+    # K = 1: MR is the share of FDE strictly over 2 m (no unimodal record stores it)
+    dists = np.array([[[1.0, 2.0]], [[1.0, 2.0 + 1e-9]], [[3.0, 0.5]]])
+    np.testing.assert_array_equal(metrics.miss(dists, 2), [0.0, 1.0, 0.0])
+    np.testing.assert_array_equal(metrics.miss(dists, 2),
+                                  metrics.fde(dists, 2) > metrics.MISS_THRESHOLD_M)
+
+
 def test_unimodal_primitives_refuse_several_modes() -> None:
     with pytest.raises(MetricInputError, match="K = 1 mode, got shape"):
         metrics.ade(np.zeros((3, 2, 4)), 2)
@@ -372,7 +380,9 @@ def test_stand_ins_pair_a_metric_with_one_of_the_other_kind() -> None:
             other = metrics.METRICS[info.stand_in]
             assert other.multimodal != info.multimodal and other.aggregate == info.aggregate
             assert metrics.METRICS[other.stand_in].stand_in == info.stand_in, name
-    assert metrics.TABLE_METRICS == ("RMS", "predRMS", "minADE", "minFDE", "expRMS", "NLL")
+    # the paper's Table I, then the field's two metrics
+    assert metrics.TABLE_METRICS == ("RMS", "predRMS", "minADE", "minFDE", "expRMS", "NLL",
+                                     "brier-minFDE", "MR")
 
 
 def test_chunked_scoring_equals_one_block(monkeypatch: pytest.MonkeyPatch) -> None:
