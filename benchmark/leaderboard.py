@@ -1,9 +1,11 @@
 """Leaderboard rendering: one value matrix per dataset, two thin writers (Markdown, LaTeX).
 
 The layout is the paper's Table I: metric groups as row blocks (RMS for unimodal predictors;
-predRMS, minADE, minFDE, expRMS, NLL for multimodal ones), one row per predictor's run group
-(the mean over its training seeds), columns every evaluation set of the records (Full,
-Motion changes, then any other by name) at each of the dataset's horizons. A value is in
+predRMS, minADE, minFDE, expRMS, NLL for multimodal ones, then the field's brier-minFDE and
+MR), one row per predictor's run group (the mean over its training seeds) with its number of
+modes K beside its name, so that rows of different K in one block read as such (minFDE and
+MR fall as K grows), columns every evaluation set of the records (Full, Motion changes, then
+any other by name) at each of the dataset's horizons. A value is in
 bold only where it beats every other row of its block and column by a paired two-level
 bootstrap verdict (DESIGN §6), Holm-adjusted over every such test of the table; a best value
 that no verdict supports is not bold. A last block, ECE, gives the expected calibration
@@ -48,6 +50,7 @@ class Row:
     predictor: str
     values: tuple[float | None, ...]  # one per column
     best: tuple[bool, ...]
+    modes: int | None = None  # K of the predictor's forecasts; None: the record does not say
 
 
 @dataclass(frozen=True)
@@ -133,7 +136,8 @@ def dataset_table(groups: Sequence[RunGroup]) -> DatasetTable:
     best = _supported_best(blocks, columns)
     table_blocks = tuple(
         Block(metric, tuple(Row(g.name, vals, tuple(best.get((metric, g.name, c), False)
-                                                     for c in range(len(columns))))
+                                                     for c in range(len(columns))),
+                                g.record.predictor.modes)
                             for g, vals in zip(members, values, strict=True)), horizon)
         for metric, members, values, horizon in blocks)
     provenance = tuple(
@@ -238,6 +242,20 @@ ECE_NOTE = (
 )
 
 
+#: What the K column and the field's two metrics mean, printed above the tables.
+FIELD_NOTE = (
+    "K is a predictor's number of modes: the best-of-K metrics (minADE, minFDE, "
+    "brier-minFDE, MR) favour a larger K, so rows of different K are not like for like. "
+    "brier-minFDE and MR are Argoverse 2's: the closest mode's final error plus (1 − π)² of "
+    "its weight π (metres plus a unitless penalty), and the fraction of instances whose "
+    "closest mode ends more than 2 m from the truth; see docs/metrics.md."
+)
+
+
+def _modes(row: Row) -> str:
+    return "—" if row.modes is None else str(row.modes)
+
+
 def _cells(t: DatasetTable, block: Block, row: Row, bold: str) -> list[str]:
     """The row's cells; ``bold`` wraps a best value ("**{}**"); columns the block does not
     fill (ECE at horizons other than its own) are empty."""
@@ -258,7 +276,8 @@ def markdown(tables: Sequence[DatasetTable], eth_ucy: EthUcyTable | None = None)
              "training seeds; a value is in bold only where it beats every other row of its "
              "block and column by a paired bootstrap over seeds and pedestrians, "
              "Holm-adjusted over the table's comparisons (`pedbench compare` gives each "
-             "interval). Distances in metres, NLL in nats.", ""]
+             "interval). Distances in metres, NLL in nats, MR a fraction of instances. "
+             + FIELD_NOTE, ""]
     for table in tables:
         lines += _markdown_table(table)
     if eth_ucy is not None:
@@ -270,14 +289,14 @@ def _markdown_table(t: DatasetTable) -> list[str]:
     counts = ", ".join(f"{set_title(s)}: n = {n}" + (
         f" ({t.pedestrians[s]} pedestrians)" if t.pedestrians.get(s) is not None else "")
         for s, n in t.counts.items())
-    header = ["Metric", "Predictor"] + [f"{set_title(s)} {_horizon_label(h)}"
-                                         for s, h in t.columns]
+    header = ["Metric", "Predictor", "K"] + [f"{set_title(s)} {_horizon_label(h)}"
+                                              for s, h in t.columns]
     lines = [f"## Dataset `{t.dataset}`", "", f"Fingerprint `{t.fingerprint}`. {counts}.", "",
              "| " + " | ".join(header) + " |",
-             "|" + "|".join(["---", "---"] + ["---:"] * len(t.columns)) + "|"]
+             "|" + "|".join(["---", "---", "---:"] + ["---:"] * len(t.columns)) + "|"]
     for block in t.blocks:
         for i, row in enumerate(block.rows):
-            cells = [block.metric if i == 0 else "", row.predictor]
+            cells = [block.metric if i == 0 else "", row.predictor, _modes(row)]
             cells += _cells(t, block, row, "**{}**")
             lines.append("| " + " | ".join(cells) + " |")
     if t.has_calibration:
@@ -303,6 +322,15 @@ def _tex_escape(text: str) -> str:
     return "".join(_TEX_SPECIAL.get(char, char) for char in text)
 
 
+#: :data:`FIELD_NOTE` for a LaTeX caption.
+_TEX_FIELD_NOTE = (
+    "K: number of modes (the best-of-K metrics minADE, minFDE, brier-minFDE and MR favour a "
+    "larger K). brier-minFDE: the closest mode's final error plus $(1 - \\pi)^2$ of its weight "
+    "$\\pi$; MR: fraction of instances whose closest mode ends more than 2~m from the truth "
+    "(both as Argoverse~2 defines them)."
+)
+
+
 def latex(tables: Sequence[DatasetTable], eth_ucy: EthUcyTable | None = None) -> str:
     parts = ["% Generated by `pedbench leaderboard` from result records; do not edit by hand.",
              "% Needs \\usepackage{multirow}."]
@@ -315,7 +343,7 @@ def latex(tables: Sequence[DatasetTable], eth_ucy: EthUcyTable | None = None) ->
 
 def _latex_table(t: DatasetTable) -> list[str]:
     nh, last = len(t.horizons), len(t.sets) - 1
-    spec = "c c | " + " | ".join(" ".join(["c"] * nh) for _ in t.sets)
+    spec = "c c c | " + " | ".join(" ".join(["c"] * nh) for _ in t.sets)
     sets = " & ".join(
         f"\\multicolumn{{{nh}}}{{c{'|' if i < last else ''}}}"
         f"{{{_tex_escape(set_title(s))} (n = {t.counts[s]})}}" for i, s in enumerate(t.sets)
@@ -326,22 +354,22 @@ def _latex_table(t: DatasetTable) -> list[str]:
            if t.has_calibration else "")
     lines = ["\\begin{table}[!t]",
              f"\\caption{{pedbench results on \\texttt{{{_tex_escape(t.dataset)}}} "
-             f"(fingerprint \\texttt{{{t.fingerprint[:12]}}}).{ece}}}",
+             f"(fingerprint \\texttt{{{t.fingerprint[:12]}}}).{ece} {_TEX_FIELD_NOTE}}}",
              f"\\label{{tab:pedbench-{_tex_escape(t.dataset)}}}",
              "\\begin{center}",
              f"\\begin{{tabular}}{{{spec}}}",
              "\\hline",
-             f"\\multicolumn{{2}}{{c|}}{{Dataset}} & {sets} \\\\",
+             f"\\multicolumn{{3}}{{c|}}{{Dataset}} & {sets} \\\\",
              "\\hline",
-             f"\\multicolumn{{2}}{{c|}}{{Time horizon}} & {horizons} \\\\",
+             f"\\multicolumn{{3}}{{c|}}{{Time horizon}} & {horizons} \\\\",
              "\\hline"]
     for block in t.blocks:
         for i, row in enumerate(block.rows):
             head = (f"\\multicolumn{{1}}{{c|}}{{\\multirow{{{len(block.rows)}}}{{*}}"
                     f"{{{block.metric}}}}}" if i == 0 else "\\multicolumn{1}{c|}{}")
             cells = [c.replace("—", "--") for c in _cells(t, block, row, "\\textbf{{{}}}")]
-            lines.append(f"{head} & {_tex_escape(row.predictor)} & " + " & ".join(cells)
-                         + " \\\\")
+            lines.append(f"{head} & {_tex_escape(row.predictor)} & "
+                         f"{_modes(row).replace('—', '--')} & " + " & ".join(cells) + " \\\\")
         lines.append("\\hline")
     lines += ["\\end{tabular}", "\\end{center}", "\\end{table}", ""]
     return lines

@@ -15,7 +15,7 @@ import pytest
 
 from benchmark import leaderboard
 from benchmark.errors import ResultError
-from tests.records import calibration_block, groups_of, make_record, typed
+from tests.records import STORED_REL, calibration_block, groups_of, make_record, typed
 
 GOLDEN = Path(__file__).resolve().parents[1] / "golden"
 
@@ -27,8 +27,9 @@ def render(records: list, **kwargs) -> tuple[str, str]:
 
 
 def paper_like_records() -> list:
-    """The shape of the paper's Table I: two unimodal and three multimodal predictors, with a
-    tie at the printed precision (dipa and app_net at predRMS 1 s)."""
+    """The shape of the paper's Table I and the field's two metrics: two unimodal and three
+    multimodal predictors, one of them with K = 6, with a tie at the printed precision (dipa
+    and app_net at predRMS 1 s)."""
     records = [
         make_record("cv", {"RMS": [0.20, 0.49, 0.84], "ADE": [0.1, 0.2, 0.3],
                            "FDE": [0.2, 0.4, 0.6]}),
@@ -44,7 +45,8 @@ def paper_like_records() -> list:
         records.append(make_record(name, {
             "predRMS": pred, "minADE": ade, "minFDE": [2 * v for v in ade],
             "expRMS": [v + 0.02 for v in pred], "NLL": nll,
-        }))
+            "brier-minFDE": [2 * v + 0.3 for v in ade], "MR": [0.0, 0.0125, 0.05 + ade[2]],
+        }, modes=6 if name == "app_pose" else None))
     return [(Path(f"/records/synthetic/{r['predictor']['name']}.json"), typed(r))
             for r in records]
 
@@ -131,7 +133,7 @@ def test_columns_follow_the_sets_and_ece_fills_the_last_horizon():
     # Records without per-instance mode weights give no ECE verdict, so nothing is bold.
     assert [r.best[2] for r in ece.rows] == [False, False]
     md = leaderboard.markdown([table])
-    assert "| ECE | app_pose |  |  | 0.045 |" in md
+    assert "| ECE | app_pose | 5 |  |  | 0.045 |" in md
     assert "ECE = Σ_b (n_b / N) |acc_b − conf_b|" in md
 
 
@@ -143,7 +145,7 @@ def test_an_empty_set_shows_dashes_and_n_zero():
     md, tex = render(records)
     assert "Late start: n = 0" in md and "Late start 3 s" in md
     # Equal values: no verdict, so nothing is bold.
-    assert "| RMS | cv | 0.20 | 0.50 | 0.80 | 0.40 | 1.00 | 1.60 | — | — | — |" in md
+    assert "| RMS | cv | 1 | 0.20 | 0.50 | 0.80 | 0.40 | 1.00 | 1.60 | — | — | — |" in md
     assert "{Late start (n = 0)}" in tex and "& -- & -- & --" in tex
     assert "ECE" not in md  # no multimodal predictor, no calibration block or note
 
@@ -165,7 +167,13 @@ def test_output_does_not_depend_on_record_order():
 def test_blocks_follow_table_one_and_bold_only_what_a_verdict_supports():
     table = leaderboard.dataset_table(groups_of(paper_like_records())["synthetic"])
     assert [b.metric for b in table.blocks] == ["RMS", "predRMS", "minADE", "minFDE", "expRMS",
-                                                "NLL"]
+                                                "NLL", "brier-minFDE", "MR"]
+    # The field's metrics are rows of multimodal predictors only, as minFDE is, each row
+    # with its K.
+    mr = table.blocks[-1]
+    assert [(r.predictor, r.modes) for r in mr.rows] == [("app_net", 5), ("app_pose", 6),
+                                                         ("dipa", 5)]
+    assert [(r.predictor, r.modes) for r in table.blocks[0].rows] == [("cv", 1), ("da", 1)]
     pred = next(b for b in table.blocks if b.metric == "predRMS")
     # app_net's 0.179 beats dipa's 0.181 and app_pose's 0.19 on every pedestrian: bold. On
     # Motion changes (10 pedestrians) no verdict is given, so nothing there is bold.
@@ -175,7 +183,18 @@ def test_blocks_follow_table_one_and_bold_only_what_a_verdict_supports():
     # dipa and app_net tie at 0.08 at 2 s: no verdict between them, no bold
     assert [r.best[1] for r in minade.rows] == [False, False, False]
     nll = next(b for b in table.blocks if b.metric == "NLL")
-    assert [r.values[2] for r in nll.rows] == pytest.approx([0.64, None, 0.58])
+    assert [r.values[2] for r in nll.rows] == pytest.approx([0.64, None, 0.58], rel=STORED_REL)
+
+
+def test_every_row_states_its_k_and_mr_shows_its_own_decimals():
+    md, tex = render(paper_like_records())
+    assert "| Metric | Predictor | K | Full 1 s |" in md
+    # MR is a fraction with MetricInfo's 3 decimals; app_net's 0.0125 at 2 s is not bold, as
+    # it ties dipa's.
+    assert "| MR | app_net | 5 | 0.000 | 0.013 | 0.190 |" in md
+    assert "|  | app_pose | 6 | 0.000 | 0.013 | 0.250 |" in md
+    assert "\\multicolumn{3}{c|}{Dataset}" in tex
+    assert "& app\\_pose & 6 & " in tex
 
 
 def test_a_best_value_that_does_not_beat_the_others_significantly_is_not_bold():
@@ -201,8 +220,8 @@ def test_eth_ucy_table_averages_only_complete_predictors():
     assert rows["cv", "single"].cells[-1] == pytest.approx((0.7, 1.3))
     assert rows["dipa", "best of 5"].cells[-1] == (None, None)
     # the most probable mode is scored by predADE / predFDE, the best of K by minADE / minFDE
-    assert rows["dipa", "most probable"].cells[0] == (0.6, 1.2)
-    assert rows["dipa", "best of 5"].cells[0] == (0.3, 0.6)
+    assert rows["dipa", "most probable"].cells[0] == pytest.approx((0.6, 1.2), rel=STORED_REL)
+    assert rows["dipa", "best of 5"].cells[0] == pytest.approx((0.3, 0.6), rel=STORED_REL)
     assert rows["dipa", "most probable"].cells[4] == (None, None)  # no zara2 record
 
 
