@@ -258,7 +258,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
           f"({len(b.seeds)} seed{'s' * (len(b.seeds) != 1)}) on {name}: paired bootstrap over "
           f"{by}, {bootstrap.RESAMPLES} resamples; verdicts Holm-adjusted over the "
           f"{len(differences)} cells below ({', '.join(sets)})")
-    print(report.compare_table(differences, a.name, b.name))
+    print(report.compare_table(differences, a.name, b.name,
+                               (a.record.predictor.modes, b.record.predictor.modes)))
     for note in notes:
         print(f"note: {note}")
     return 0

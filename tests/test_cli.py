@@ -41,6 +41,11 @@ def test_run_compare_and_leaderboard(capsys, dataset, tmp_path):
                          "--dataset", str(dataset), "--results", results)
     assert code == 0
     assert "Full 1 s" in out and "Motion changes 3 s" in out and "RMS" in out
+    assert "cv (pedbench 0.1.0, K = 1) on " in out
+    code, out, _ = _main(capsys, "compare", "--predictor", "da", "--predictor", "cv",
+                         "--dataset", str(dataset), "--results", results, "--metric", "RMS",
+                         "--horizon", "3.0")
+    assert code == 0 and "da (K = 1)" in out and "cv (K = 1)" in out
     code, out, _ = _main(capsys, "compare", "--predictor", "da", "--predictor", "cv",
                          "--dataset", str(dataset), "--results", results, "--metric", "RMS",
                          "--horizon", "3.0", "--json")
@@ -56,7 +61,7 @@ def test_run_compare_and_leaderboard(capsys, dataset, tmp_path):
     first = {p.name: p.read_bytes() for p in out_dir.iterdir()}
     assert _main(capsys, *args)[0] == 0
     assert {p.name: p.read_bytes() for p in out_dir.iterdir()} == first
-    assert b"| RMS | cv |" in first["LEADERBOARD.md"]
+    assert b"| RMS | cv | 1 |" in first["LEADERBOARD.md"]
 
 
 def test_several_predictors_run_each_in_a_fresh_process(capsys, dataset, tmp_path,

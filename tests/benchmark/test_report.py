@@ -1,8 +1,10 @@
-"""The terminal table of one record: every evaluation set, empty ones, the ECE line."""
+"""The terminal tables: one record (every evaluation set, empty ones, the ECE line, K) and a
+comparison (K per side, each metric's decimals)."""
 
 from __future__ import annotations
 
 from benchmark import report
+from benchmark.compare import Difference
 from tests.records import calibration_block, make_record, typed
 
 
@@ -35,3 +37,30 @@ def test_run_table_adds_the_ece_of_multimodal_records():
     table = report.run_table(typed(record), intervals=False)
     assert ("ECE of the mode weights at 3 s: Full 0.041, Motion changes 0.100, Initiation —"
             in _lines(table))
+
+
+def test_run_table_states_k_and_shows_the_fields_metrics():
+    record = make_record("dipa", {"minFDE": [0.1, 0.2, 0.3], "brier-minFDE": [0.5, 0.6, 0.7],
+                                  "MR": [0.0, 0.0025, 0.0125]}, modes=6)
+    lines = _lines(report.run_table(typed(record)))
+    assert lines[0].startswith("dipa (pedbench 0.1.0, K = 6) on synthetic")
+    names = [line.split()[0] for line in lines[3:6]]
+    assert names == ["minFDE", "brier-minFDE", "MR"]  # METRICS order
+    mr = next(line for line in lines if line.startswith("MR"))
+    assert "0.0125 [0.0025, 0.0225]" in mr  # MR's 3 decimals + 1, as every row
+    assert lines[-1].endswith("MR a fraction of instances")
+
+
+def _cell(metric: str, a: float, b: float) -> Difference:
+    return Difference("full", metric, metric, metric, "3.0", a, b, a - b, (a - b - 0.001,
+                      a - b + 0.001), 0.0, 100, 40, (1, 1), p_holm=0.0)
+
+
+def test_compare_table_heads_each_side_with_its_k_and_uses_each_metrics_decimals():
+    table = report.compare_table([_cell("minFDE", 0.31, 0.36), _cell("MR", 0.0061, 0.0153)],
+                                 "app_pose", "dipa", (6, 5))
+    header, _, minfde, mr = _lines(table)
+    assert "app_pose (K = 6)" in header and "dipa (K = 5)" in header
+    assert "0.310" in minfde and "-0.050" in minfde  # minFDE: 2 decimals + 1
+    assert "0.0061" in mr and "-0.0092" in mr and "[-0.0102, -0.0082]" in mr
+    assert "K = ?" in report.compare_table([_cell("MR", 0.1, 0.2)], "a", "b")
