@@ -11,9 +11,13 @@ cell one comparison prints are Holm-adjusted; a cell of fewer than
 :data:`benchmark.bootstrap.MIN_PEDESTRIANS` pedestrians is shown but gets no verdict.
 ``resample="instances"`` gives the older interval over independently drawn instances.
 
-Unimodal predictors have no predRMS/expRMS/minADE/minFDE; as in the paper's table, their
-RMS stands for predRMS and expRMS and their ADE/FDE for minADE/minFDE. NLL needs
-covariances on both sides.
+By default every multimodal metric is compared, the paper's and the field's (brier-minFDE,
+MR): 9 metrics x 3 horizons x 3 sets = 81 cells between two multimodal predictors on the
+default dataset. Unimodal predictors have no predRMS/expRMS/minADE/minFDE; as in the
+paper's table, their RMS stands for predRMS and expRMS and their ADE/FDE for
+minADE/minFDE, and their FDE for brier-minFDE (equal at K = 1). MR, which no unimodal
+record holds, and NLL, which needs covariances on both sides, are left out against a
+unimodal predictor (63 cells for dipa against cv).
 """
 
 from __future__ import annotations
