@@ -18,6 +18,11 @@ class ResultError(PedbenchError):
     """A result record is malformed or does not match the dataset it claims."""
 
 
+class SubmissionError(PedbenchError):
+    """A submission archive cannot be made, or ``pedbench validate`` refuses it: a member,
+    number, hash or fingerprint is not what the records and per-instance values give."""
+
+
 class SchedulerError(PedbenchError):
     """A scale-out scheduler cannot be used: Dask is missing or the cluster is unreachable."""
 

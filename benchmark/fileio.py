@@ -11,11 +11,13 @@ payload always gives the same bytes (and hash).
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import hashlib
 import json
 import os
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -78,6 +80,24 @@ def write_bytes_atomic(path: Path, payload: bytes) -> None:
             tmp.unlink(missing_ok=True)
         except OSError:
             pass  # e.g. a read-only folder, where the temporary file was never made
+
+
+@contextlib.contextmanager
+def atomic_file(path: Path) -> Iterator[Path]:
+    """A temporary sibling of ``path`` to write in pieces (an archive streamed member by
+    member), renamed to ``path`` when the block ends and removed when it raises; a refused
+    write raises StorageError as :func:`write_bytes_atomic` does."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        yield tmp
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise StorageError(os_error_sentence(exc, path)) from exc
+    finally:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
 
 
 def write_text_atomic(path: Path, text: str) -> None:
