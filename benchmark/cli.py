@@ -271,8 +271,16 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
     from benchmark.fileio import write_text_atomic
 
     out = paths.folder_path(args.out, "--out")
-    groups = load_groups(_results_dir(args))
+    refused: list[Any] = []
+    if args.submissions:
+        groups, refused = _submitted_groups(args)
+    else:
+        groups = load_groups(_results_dir(args))
     md, tex = leaderboard.render(groups, datasets=args.dataset or None)
+    if refused:
+        from benchmark.submission import with_refused
+
+        md, tex = with_refused(md, tex, refused)
     write_text_atomic(out / "LEADERBOARD.md", md)
     write_text_atomic(out / "leaderboard.tex", tex)
     written = [out / "LEADERBOARD.md", out / "leaderboard.tex"]
@@ -287,6 +295,58 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
                 written.append(reliability)
     for path in written:
         print(path)
+    return 0
+
+
+def _submitted_groups(args: argparse.Namespace) -> tuple[dict[str, Any], list[Any]]:
+    """The run groups of the archives in ``--submissions`` that validate, and the refused
+    ones, each also printed to stderr with its reason."""
+    from benchmark.submission import load_submissions
+
+    if args.results:
+        raise PedbenchError("--submissions builds the leaderboard from archives and "
+                            "--results from a records folder; give one of the two")
+    folder = paths.folder_path(args.submissions, "--submissions")
+    groups, refused = load_submissions(folder)
+    for entry in refused:
+        print(f"pedbench: refused {entry.archive}: {entry.reason}", file=sys.stderr)
+    if not groups:
+        raise PedbenchError(f"no archive in {folder} passed validation ({len(refused)} "
+                            "refused); submit with 'pedbench submit' and check with "
+                            "'pedbench validate'")
+    return groups, refused
+
+
+def cmd_submit(args: argparse.Namespace) -> int:
+    from benchmark.submission import submit
+
+    name, fingerprint = _dataset_name(args.dataset)
+    description = args.description
+    if args.description_file:
+        try:
+            description = Path(args.description_file).read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise PedbenchError(f"--description-file {args.description_file} cannot be read "
+                                f"as UTF-8 text ({exc}); name a text file") from None
+    done = submit(_results_dir(args), name, args.predictor,
+                  paths.file_path(args.out, "--out"), description=description,
+                  forecasts=[Path(f) for f in args.forecasts or []], fingerprint=fingerprint)
+    seeds = len(done.seeds)
+    print(f"{done.path}: {args.predictor} on {name}, {seeds} seed{'s' * (seeds != 1)}, "
+          f"{len(done.members)} members (sha256 {done.sha256[:12]}); check it with "
+          f"'pedbench validate {done.path}'")
+    return 0
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from benchmark.submission import validate
+
+    dataset = None
+    if args.dataset is not None:
+        from benchmark.data.catalog import resolve_dataset
+
+        dataset = resolve_dataset(args.dataset, progress=not args.no_progress)
+    print(validate(Path(args.archive), dataset=dataset).summary())
     return 0
 
 
@@ -615,7 +675,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="leaderboard", help="output folder (default ./leaderboard)")
     p.add_argument("--no-figures", action="store_true",
                    help="skip the PNGs (metrics against horizon, mode-weight reliability)")
+    p.add_argument("--submissions", metavar="DIR",
+                   help="build it from the submission archives in DIR instead of a records "
+                   "folder; each is validated, and refused ones are listed with the reason")
     p.set_defaults(func=cmd_leaderboard)
+
+    p = sub.add_parser("submit", help="record(s), per-instance values and provenance of a "
+                       "predictor's run group, one archive")
+    p.add_argument("--predictor", required=True)
+    _add_common(p, results=True)
+    p.add_argument("--out", required=True, help="archive to write (a zip, e.g. NAME.zip)")
+    described = p.add_mutually_exclusive_group()
+    described.add_argument("--description", metavar="TEXT", help="the method, in free text")
+    described.add_argument("--description-file", metavar="FILE",
+                           help="the method, in free text, from a UTF-8 file")
+    p.add_argument("--forecasts", action="append", metavar="FILE",
+                   help="the forecast file a forecast-file record scored (repeatable, one "
+                   "per seed; matched by SHA-256)")
+    p.set_defaults(func=cmd_submit)
+
+    p = sub.add_parser("validate", help="recompute and check a submission; refuse tampering")
+    p.add_argument("archive", metavar="FILE", help="a submission archive")
+    _add_common(p)
+    p.set_defaults(func=cmd_validate)
 
     p = sub.add_parser("upgrade-records", help="rewrite records of an older pedbench in the "
                        "current format from their own per-instance values")

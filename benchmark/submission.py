@@ -44,6 +44,7 @@ from benchmark.results import (
     InstanceTable,
     Record,
     parse_record_name,
+    record_path,
 )
 
 #: Version of the archive layout and of ``submission.json``.
@@ -364,20 +365,25 @@ class Validated:
 
 def member_problem(name: str) -> str | None:
     """Why ``name`` cannot be a member of a submission, as a phrase; None when it can:
-    ``submission.json``, ``records/<dataset>/<file>`` or ``forecasts/<file>``, every part a
-    name :func:`benchmark.paths.name_problem` accepts (so no absolute path, no ``..``, no
-    backslash)."""
+    ``submission.json``, ``records/<dataset>/<record or per-instance file>`` or
+    ``forecasts/<file>``, every part a name :func:`benchmark.paths.name_problem` accepts
+    (so no absolute path, no ``..``, no backslash) but for the ``@seed-<s>`` of a seed's
+    record."""
     parts = name.split("/")
-    for part in parts:
+    record_file = len(parts) == 3 and parts[0] == RECORDS_DIR
+    for part in parts[:2] if record_file else parts:
         problem = paths.name_problem(part)
         if problem is not None:
             return f"has a part that {problem}"
-    shape = [len(parts), parts[0]]
-    if name != PROVENANCE and shape not in ([3, RECORDS_DIR], [2, FORECASTS_DIR]):
+    if name == PROVENANCE or len(parts) == 2 and parts[0] == FORECASTS_DIR:
+        return None
+    if not record_file:
         return (f"is not {PROVENANCE}, {RECORDS_DIR}/<dataset>/<file> or "
                 f"{FORECASTS_DIR}/<file>")
-    if parts[0] == RECORDS_DIR and not (parts[2].endswith(INSTANCES_SUFFIX)
-                                        or parse_record_name(Path(parts[2])) is not None):
+    stem = parts[2].removesuffix(INSTANCES_SUFFIX).removesuffix(".json")
+    named = parse_record_name(Path(f"{stem}.json"))
+    if stem == parts[2] or named is None or paths.name_problem(named[0]) is not None or \
+            record_path(Path("."), parts[1], *named).name != f"{stem}.json":
         return "is neither a record nor a per-instance file"
     return None
 
@@ -551,8 +557,7 @@ def _check_records(root: Path, info: Mapping[str, Any], name: str, dataset_name:
             continue  # read_record names what is wrong with it
         file_name = entry.get("file") if isinstance(entry, dict) else None
         if isinstance(file_name, str) and (
-                paths.name_problem(file_name) is not None
-                or record_member(dataset_name, file_name) not in info["members"]):
+                "/" in file_name or record_member(dataset_name, file_name) not in info["members"]):
             raise SubmissionError(f"{member}: per_instance.file {file_name!r} is not a member "
                                   f"beside it in the archive")
     try:
@@ -628,7 +633,7 @@ class Refused:
     """An archive validate refused, and the sentence why."""
 
     archive: str  # file name in the submissions folder
-    reason: str
+    reason: str  # the sentence validate gave, after the archive's name
 
 
 def load_submissions(folder: Path, *, dataset: Any = None,
@@ -658,7 +663,7 @@ def load_submissions(folder: Path, *, dataset: Any = None,
                     f"{path.name}: predictor {key[1]!r} on {key[0]!r} is already submitted "
                     f"in {holder[key]}; keep one of the two archives")
         except SubmissionError as exc:
-            refused.append(Refused(path.name, str(exc)))
+            refused.append(Refused(path.name, str(exc).removeprefix(f"{path.name}: ")))
             continue
         holder[key] = path.name
         groups.setdefault(key[0], []).append(found.group)
