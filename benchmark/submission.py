@@ -9,7 +9,7 @@ archive; ``pedbench validate`` recomputes and checks all of it; ``pedbench leade
     records/<dataset>/<predictor>.json       seed 0 (or the only record)
     records/<dataset>/<predictor>@seed-<s>.json
     records/<dataset>/<record stem>.instances.parquet
-    forecasts/<record stem><suffix>          forecast-file records only
+    forecasts/<predictor>.seed-<s><suffix>   forecast-file records only
 
 The archive's bytes depend only on its members: they are sorted, every timestamp is
 1980-01-01 00:00 and every mode 0644, so submitting the same records twice gives the same
@@ -79,12 +79,12 @@ def record_member(dataset: str, file_name: str) -> str:
     return f"{RECORDS_DIR}/{dataset}/{file_name}"
 
 
-def forecasts_member(record_file: str, record: Record) -> str:
-    """The archive name of a forecast-file record's forecasts: ``forecasts/`` and the
-    record's stem with the forecast file's suffix (``forecasts/mine@seed-1.parquet``), so
-    each seed's file has its own name and the record alone says which it is."""
-    named = Path(str(record.predictor.config.get(FORECASTS_FILE_KEY, ""))).suffix
-    return f"{FORECASTS_DIR}/{record_file.removesuffix('.json')}{named}"
+def forecasts_member(record: Record) -> str:
+    """The archive name of a forecast-file record's forecasts: ``forecasts/``, the
+    predictor, its seed and the forecast file's suffix (``forecasts/mine.seed-1.parquet``),
+    so each seed's file has its own name and the record alone says which it is."""
+    suffix = Path(str(record.predictor.config.get(FORECASTS_FILE_KEY, ""))).suffix
+    return f"{FORECASTS_DIR}/{record.predictor.name}.seed-{record.seed or 0}{suffix}"
 
 
 def provenance(group: RunGroup, record_files: Sequence[str], *, description: str | None,
@@ -105,8 +105,8 @@ def provenance(group: RunGroup, record_files: Sequence[str], *, description: str
             "record": record_member(dataset, file_name),
             "per_instance": None if per_instance is None else record_member(dataset,
                                                                             per_instance),
-            "forecasts": forecasts_member(file_name, record)
-            if record.predictor.from_forecasts else None,
+            "forecasts": forecasts_member(record) if record.predictor.from_forecasts
+            else None,
             "checkpoint_sha256": record.predictor.checkpoint_sha256,
             "runtime": record.runtime.to_json(),
         })
@@ -204,9 +204,13 @@ def submit(results_dir: Path, dataset: str, predictor: str, out: Path, *,
                 f"{record.predictor.config.get(FORECASTS_FILE_KEY)!r} (predictor.config."
                 f"{FORECASTS_SHA256_KEY} {str(wanted)[:12]}…), which no --forecasts FILE "
                 "gives; pass that file, unchanged, with --forecasts")
-        member = forecasts_member(path.name, record)
-        paths.check_name(member.partition("/")[2], f"forecast member {member!r}",
-                         error=SubmissionError)
+        member = forecasts_member(record)
+        problem = member_problem(member)
+        if problem is not None:
+            raise SubmissionError(
+                f"{path}: the forecasts' member name {member!r} {problem}; give the "
+                f"forecast file a plain suffix such as .npz (predictor.config."
+                f"{FORECASTS_FILE_KEY})")
         files[member] = by_digest[wanted]
         used.add(wanted)
     unused = [str(f) for d, f in by_digest.items() if d not in used]
@@ -458,10 +462,13 @@ def _unpack(archive: zipfile.ZipFile, entries: Mapping[str, zipfile.ZipInfo],
             continue
         target = paths.inside(root, root / name, f"member {name!r}", error=SubmissionError)
         target.parent.mkdir(parents=True, exist_ok=True)
-        digest = hashlib.sha256()
+        digest, size = hashlib.sha256(), 0
         try:
             with archive.open(info) as source, open(target, "wb") as out:
                 while chunk := source.read(_CHUNK):
+                    size += len(chunk)
+                    if size > info.file_size:
+                        raise zipfile.BadZipFile("more bytes than its declared size")
                     digest.update(chunk)
                     out.write(chunk)
         except (zipfile.BadZipFile, EOFError, ValueError) as exc:
@@ -550,7 +557,8 @@ def _validate(archive: Path, dataset: Any) -> Validated:
 def _check_records(root: Path, info: Mapping[str, Any], name: str, dataset_name: str,
                    expected: tuple[str, str] | None) -> Validated:
     records_dir = root / RECORDS_DIR
-    for member in sorted(m for m in info["members"] if m.endswith(".json")):
+    for member in sorted(m for m in info["members"]
+                         if m.startswith(f"{RECORDS_DIR}/") and m.endswith(".json")):
         try:
             entry = json.loads((root / member).read_text(encoding="utf-8")).get("per_instance")
         except (ValueError, UnicodeDecodeError, AttributeError):

@@ -325,7 +325,7 @@ def test_a_forecast_file_submission_carries_its_forecasts(forecast_records, tiny
     archive = tmp_path / "mine.zip"
     submission.submit(results, "tiny", "mine", archive, forecasts=[forecasts])
     members = _members(archive)
-    assert members["forecasts/mine.npz"] == forecasts.read_bytes()
+    assert members["forecasts/mine.seed-0.npz"] == forecasts.read_bytes()
     dataset = open_dataset(tiny[0])
     monkeypatch.setattr(submission, "forecast_scorer", lambda: None)
     assert ("records/tiny/mine.instances.parquet: comes from a forecast file, whose forecasts "
@@ -341,7 +341,7 @@ def test_a_forecast_file_submission_carries_its_forecasts(forecast_records, tiny
 
     monkeypatch.setattr(submission, "forecast_scorer", lambda: scorer)
     found = submission.validate(archive, dataset=dataset)
-    assert found.provenance["seeds"][0]["forecasts"] == "forecasts/mine.npz"
+    assert found.provenance["seeds"][0]["forecasts"] == "forecasts/mine.seed-0.npz"
     assert calls == [(forecasts.read_bytes(), dataset.fingerprint, "mine", ("positions",))]
 
     edited = {m: {h: v.copy() for h, v in by_h.items()} for m, by_h in stored.values.items()}
@@ -352,8 +352,8 @@ def test_a_forecast_file_submission_carries_its_forecasts(forecast_records, tiny
             f"{int(stored.instance_ids[3])} is") in _refusal(archive, dataset)
 
     bad = _tampered(archive, tmp_path / "bad.zip",
-                    lambda m: m.__setitem__("forecasts/mine.npz", b"other forecasts"))
-    assert ("forecasts/mine.npz: its SHA-256 is not predictor.config.forecasts_sha256 of "
+                    lambda m: m.__setitem__("forecasts/mine.seed-0.npz", b"other forecasts"))
+    assert ("forecasts/mine.seed-0.npz: its SHA-256 is not predictor.config.forecasts_sha256 of "
             "records/tiny/mine.json") in _refusal(bad, dataset)
 
 
