@@ -203,12 +203,16 @@ def requirements(predictor: object) -> dict[str, dict[str, Any]]:
     return {name: dict(options) for name, options in declared.items()}
 
 
-def validate_forecast(forecast: object, history: History, predictor_name: str) -> Forecast:
+def validate_forecast(forecast: object, history: History, predictor_name: str, *,
+                      subject: str | None = None) -> Forecast:
     """Check ``forecast`` against ``history`` and DESIGN §3; return it unchanged or raise.
 
-    Nothing is reshaped, renormalised or clipped.
+    Nothing is reshaped, renormalised or clipped. A message opens with ``subject`` when
+    given (e.g. "forecast file 'f.npz'", whose ids are not the dataset's), else with
+    "predictor '<predictor_name>'", and names ``history.instance_ids[row]`` of the first
+    offending row.
     """
-    checker = _ForecastChecker(predictor_name, history)
+    checker = _ForecastChecker(subject or f"predictor {predictor_name!r}", history)
     if not isinstance(forecast, Forecast):
         checker.fail(None, "a benchmark.protocol.Forecast", type(forecast).__name__)
     checker.check(forecast)
@@ -216,14 +220,14 @@ def validate_forecast(forecast: object, history: History, predictor_name: str) -
 
 
 class _ForecastChecker:
-    def __init__(self, predictor_name: str, history: History) -> None:
-        self.name = predictor_name
+    def __init__(self, subject: str, history: History) -> None:
+        self.subject = subject
         self.history = history
 
     def fail(self, row: int | None, expected: str, got: str) -> None:
         where = "" if row is None else f" at instance id {int(self.history.instance_ids[row])}"
         raise ForecastError(
-            f"predictor {self.name!r}: invalid forecast{where}: expected {expected}, got {got}"
+            f"{self.subject}: invalid forecast{where}: expected {expected}, got {got}"
         )
 
     def check(self, fc: Forecast) -> None:

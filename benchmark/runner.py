@@ -12,7 +12,7 @@ import contextlib
 import os
 import sys
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -178,14 +178,25 @@ def score(dataset: Dataset, predictor: Any, name: str, *, progress: bool = True,
     """Per-instance values of every applicable metric over a split (the test split unless
     told), and the mode weights with the closest mode at the dataset's last horizon (for
     calibration)."""
-    steps = dataset.horizon_steps
-    last = steps[-1] - 1
+    if not len(dataset.split(split)):
+        raise PedbenchError(f"dataset {dataset.name!r} has an empty {split} split")
+    return scores_of(forecasts(dataset.split(split), predictor, name, progress=progress),
+                     dataset.horizon_steps, name)
+
+
+def scores_of(batches: Iterable[tuple[Forecast, np.ndarray, float]],
+              horizon_steps: Sequence[int], name: str) -> Scores:
+    """:class:`Scores` of validated (forecast, (B, T, 2) future in metres, predict seconds)
+    batches, row for row; a plugin's (:func:`forecasts`) and a forecast file's
+    (:mod:`benchmark.exchange.scoring`) go through this one path, so the same forecasts
+    give the same values whichever way they came. ``name`` names the source in the error
+    for batches of different K."""
+    last = horizon_steps[-1] - 1
     parts: list[dict[str, dict[int, np.ndarray]]] = []
     weights: list[np.ndarray] = []
     closest: list[np.ndarray] = []
     predict_s, modes = 0.0, 0
-    for forecast, future, elapsed in forecasts(dataset.split(split), predictor, name,
-                                               progress=progress):
+    for forecast, future, elapsed in batches:
         predict_s += elapsed
         if modes and forecast.num_modes != modes:
             raise PedbenchError(
@@ -193,12 +204,13 @@ def score(dataset: Dataset, predictor: Any, name: str, *, progress: bool = True,
                 f"{forecast.num_modes} in another; K must be the same for every batch"
             )
         modes = forecast.num_modes
-        parts.append(metrics.per_instance(forecast, future, steps))
+        parts.append(metrics.per_instance(forecast, future, horizon_steps))
         weights.append(np.asarray(forecast.weights, dtype=np.float64))
         closest.append(metrics.closest_mode(forecast.means[:, :, last], future[:, last]))
     if not parts:
-        raise PedbenchError(f"dataset {dataset.name!r} has an empty {split} split")
-    values = {m: {h: np.concatenate([p[m][h] for p in parts]) for h in steps} for m in parts[0]}
+        raise PedbenchError(f"{name!r}: there are no instances to score")
+    values = {m: {h: np.concatenate([p[m][h] for p in parts]) for h in horizon_steps}
+              for m in parts[0]}
     return Scores(values, predict_s, modes, np.concatenate(weights), np.concatenate(closest))
 
 
