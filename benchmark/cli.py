@@ -509,6 +509,38 @@ def cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    from benchmark.data.catalog import resolve_dataset
+    from benchmark.exchange.export import export_split
+
+    out = paths.folder_path(args.out, "--out")
+    dataset = resolve_dataset(args.dataset, progress=not args.no_progress)
+    export_split(dataset, out, split=args.split, inputs=_input_list(args.inputs),
+                 progress=not args.no_progress)
+    print(f"{out}: the {args.split} split of {dataset.name!r} (fingerprint "
+          f"{dataset.fingerprint[:12]}), {len(dataset.split(args.split))} instances")
+    return 0
+
+
+def cmd_score(args: argparse.Namespace) -> int:
+    from benchmark.data.catalog import resolve_dataset
+    from benchmark.exchange.scoring import check_inputs, record_target, score_forecasts
+    from benchmark.results import write_record
+
+    paths.check_name(args.name, f"--name {args.name!r}")
+    inputs = _input_list(args.inputs) or ["positions"]
+    dataset = resolve_dataset(args.dataset, progress=not args.no_progress)
+    check_inputs(inputs, dataset)
+    path = record_target(_results_dir(args), dataset, args.name)
+    record, table = score_forecasts(Path(args.forecasts), dataset, args.name, inputs)
+    _print_run(write_record(path, record, table), path, args)
+    return 0
+
+
+def _input_list(text: str | None) -> list[str] | None:
+    return None if text is None else [name.strip() for name in text.split(",") if name.strip()]
+
+
 # --- parser ---------------------------------------------------------------------------------
 
 
@@ -797,6 +829,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dataset", nargs="?", help="dataset folder or name (default: synthetic)")
     _add_global_flags(p)
     p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("export", help="what History holds, per instance, for any framework; "
+                       "no future or evaluation-set membership in the test split")
+    p.add_argument("--split", default="test", choices=["train", "val", "test"],
+                   help="split to export (default test; train and val include the future)")
+    p.add_argument("--out", required=True, help="folder to write (empty, new, or an earlier "
+                   "export, which is replaced)")
+    p.add_argument("--inputs", metavar="NAME,...", help="inputs to write, of positions, "
+                   "crops, keypoints, views (default: every one the dataset has)")
+    _add_common(p)
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("score", help="score a forecast file made by any framework, as a "
+                       "plugin's forecasts are scored, into a record")
+    p.add_argument("--forecasts", required=True, metavar="FILE",
+                   help=".npz of instance_id, means, weights and optionally covariances "
+                   "(docs/forecast-files.md)")
+    p.add_argument("--name", required=True, help="the record's predictor name")
+    p.add_argument("--inputs", metavar="NAME,...", help="inputs the forecasts used, of "
+                   "positions, crops, keypoints, views (default positions)")
+    p.add_argument("--no-intervals", action="store_true", help="print values only")
+    _add_common(p, results=True)
+    p.set_defaults(func=cmd_score)
 
     from benchmark.experiments.command import add_parser as add_experiment_parser
 
