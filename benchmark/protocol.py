@@ -258,7 +258,7 @@ class _ForecastChecker:
             self.fail(
                 row,
                 f"weights summing to 1 within {WEIGHT_SUM_TOLERANCE:g}",
-                f"a sum of {sums[row]!r}",
+                f"a sum of {float(sums[row])!r}",
             )
         if fc.covariances is not None:
             self._check_covariances(fc.covariances, (batch, k, steps, 2, 2))
@@ -301,8 +301,8 @@ class _ForecastChecker:
             self.fail(
                 row,
                 "symmetric 2x2 covariances",
-                f"off-diagonal entries {b[row][tuple(i)]!r} and {c[row][tuple(i)]!r} "
-                f"at mode {i[0]}, step {i[1]}",
+                f"off-diagonal entries {float(b[row][tuple(i)])!r} and "
+                f"{float(c[row][tuple(i)])!r} at mode {i[0]}, step {i[1]}",
             )
         low, high = VARIANCE_RANGE_M2
         absurd = (np.minimum(a, d) < low) & (a > 0) & (d > 0) | (np.maximum(a, d) > high)

@@ -49,8 +49,8 @@ class ForecastFileError(PedbenchError, ValueError):
 @dataclass(frozen=True)
 class ForecastFile:
     """A forecast file as read: its path, the SHA-256 of its bytes, the (N,) opaque
-    instance ids and the forecast row for row (not yet validated; arrays may be read-only
-    views of the file)."""
+    instance ids and the forecast row for row (not yet validated; arrays may be read-only,
+    unaligned views of the file)."""
 
     path: Path
     sha256: str
@@ -133,8 +133,9 @@ def _members(path: Path, archive: zipfile.ZipFile, mapped: mmap.mmap) -> dict[st
 
 
 def _in_place(mapped: mmap.mmap, info: zipfile.ZipInfo) -> np.ndarray:
-    """The .npy array of an uncompressed member, a read-only view of ``mapped`` (copied
-    only when its data are not aligned for its dtype)."""
+    """The .npy array of an uncompressed member: a read-only view of ``mapped``, which may
+    be unaligned for its dtype (a zip member starts anywhere); scoring gathers each batch
+    into an aligned copy, so no whole-file copy is made."""
     start = info.header_offset
     header = struct.unpack(zipfile.structFileHeader, mapped[start:start + zipfile.sizeFileHeader])
     if header[0] != _LOCAL_HEADER:
@@ -151,5 +152,4 @@ def _in_place(mapped: mmap.mmap, info: zipfile.ZipInfo) -> np.ndarray:
     if head.tell() + count * dtype.itemsize != info.file_size:
         raise ValueError("its size does not match its header")
     array = np.frombuffer(mapped, dtype=dtype, count=count, offset=data + head.tell())
-    array = array.reshape(shape, order="F" if fortran else "C")
-    return array if array.flags.aligned else array.copy()
+    return array.reshape(shape, order="F" if fortran else "C")

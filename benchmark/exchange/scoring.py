@@ -29,7 +29,14 @@ from benchmark.data.format import Dataset, Split
 from benchmark.errors import ResultError
 from benchmark.exchange.export import opaque_ids
 from benchmark.exchange.forecast_file import ForecastFile, ForecastFileError, read_forecast_file
-from benchmark.protocol import INPUT_NAMES, Forecast, History, NDArrayI64, validate_forecast
+from benchmark.protocol import (
+    INPUT_NAMES,
+    MAX_MODES,
+    Forecast,
+    History,
+    NDArrayI64,
+    validate_forecast,
+)
 from benchmark.results import (
     FORECASTS,
     DatasetEntry,
@@ -65,12 +72,10 @@ def score_forecasts(path: Path, dataset: Dataset, name: str,
                                 f"{path} on")
     file = read_forecast_file(Path(path))
     rows = _dataset_rows(file, dataset, test)
-    history = History(test.history[rows], dataset.timestamps, dataset.future_timestamps,
-                      None, None, file.instance_ids)
-    validate_forecast(file.forecast, history, name, subject=f"forecast file {file.path}")
+    _check_shapes(file, len(dataset.future_timestamps))
     file_row = np.empty(len(rows), dtype=np.int64)
     file_row[rows] = np.arange(len(rows))
-    scores = runner.scores_of(_batches(file.forecast, file_row, test),
+    scores = runner.scores_of(_batches(file, file_row, dataset, test),
                               dataset.horizon_steps, name)
     table = runner.instance_table(scores, dataset)
     record = Record(
@@ -154,13 +159,43 @@ def _dataset_rows(file: ForecastFile, dataset: Dataset, test: Split) -> NDArrayI
     return rows
 
 
-def _batches(forecast: Forecast, file_row: NDArrayI64,
+def _check_shapes(file: ForecastFile, steps: int) -> None:
+    """Refuse fields whose shapes do not fit the file's N ids and the export's ``steps``
+    (T), naming the field; the values are checked batch by batch by the validator."""
+    fc, n = file.forecast, len(file.instance_ids)
+    shape = fc.means.shape
+    expected = {"means": f"(N={n}, K from 1 to {MAX_MODES}, T={steps}, 2): a row per "
+                         f"instance id, K modes, the {steps} future steps, x and y"}
+    fits = {"means": len(shape) == 4 and shape[0] == n and 1 <= shape[1] <= MAX_MODES
+            and shape[2:] == (steps, 2)}
+    if fits["means"]:
+        modes = shape[1]
+        expected["weights"] = f"(N={n}, K={modes}): a weight per instance id and mode"
+        fits["weights"] = fc.weights.shape == (n, modes)
+        if fc.covariances is not None:
+            expected["covariances"] = (f"(N={n}, K={modes}, T={steps}, 2, 2): a 2x2 matrix "
+                                       "per instance id, mode and step")
+            fits["covariances"] = fc.covariances.shape == (n, modes, steps, 2, 2)
+    for field, fit in fits.items():
+        if not fit:
+            raise ForecastFileError(
+                f"forecast file {file.path}: field {field!r} has shape "
+                f"{getattr(fc, field).shape}; expected {expected[field]}")
+
+
+def _batches(file: ForecastFile, file_row: NDArrayI64, dataset: Dataset,
              test: Split) -> Iterator[tuple[Forecast, np.ndarray, float]]:
-    """The validated file's forecasts in the test split's row order, in the batches the
-    runner feeds a positions-only plugin through."""
-    cov = forecast.covariances
+    """The file's forecasts in the test split's row order and in the batches the runner
+    feeds a positions-only plugin through, each validated as a plugin's is, against the
+    history of its instances under the file's ids."""
+    fc, subject = file.forecast, f"forecast file {file.path}"
     for start in range(0, len(file_row), runner.POSITION_BATCH):
         rows = file_row[start:start + runner.POSITION_BATCH]
-        yield (Forecast(forecast.means[rows], None if cov is None else cov[rows],
-                        forecast.weights[rows]),
-               test.future[start:start + runner.POSITION_BATCH], 0.0)
+        batch = slice(start, start + len(rows))
+        forecast = Forecast(fc.means[rows],
+                            None if fc.covariances is None else fc.covariances[rows],
+                            fc.weights[rows])
+        history = History(test.history[batch], dataset.timestamps, dataset.future_timestamps,
+                          None, None, file.instance_ids[rows])
+        yield (validate_forecast(forecast, history, "", subject=subject),
+               test.future[batch], 0.0)
