@@ -10,9 +10,9 @@ instance ids), and feeds them to :func:`benchmark.runner.scores_of` in the plugi
 batches and row order, so the same forecasts give the same per-instance values bit for bit
 whether a plugin returned them or a file held them. The record says where the forecasts
 came from: ``predictor.source`` is ``forecasts``, the distribution ``forecast-file``, the
-version the file's SHA-256 (12 digits), the config the file's name and full SHA-256, and
-the inputs what the submitter declares (pedbench cannot check which inputs another
-framework used).
+version the file's SHA-256 (12 digits), the config the file's name and full SHA-256 (under
+the keys a submission reads them by), and the inputs what the submitter declares
+(pedbench cannot check which inputs another framework used).
 """
 
 from __future__ import annotations
@@ -48,6 +48,7 @@ from benchmark.results import (
     read_record,
     record_path,
 )
+from benchmark.submission import FORECASTS_FILE_KEY, FORECASTS_SHA256_KEY
 
 #: ``predictor.distribution`` of a record scored from a forecast file.
 DISTRIBUTION = "forecast-file"
@@ -81,7 +82,7 @@ def score_forecasts(path: Path, dataset: Dataset, name: str,
     record = Record(
         predictor=PredictorEntry(
             name=name, distribution=DISTRIBUTION, version=file.sha256[:VERSION_DIGITS],
-            config={"file": file.path.name, "sha256": file.sha256},
+            config={FORECASTS_FILE_KEY: file.path.name, FORECASTS_SHA256_KEY: file.sha256},
             inputs=tuple(sorted(declared)), modes=scores.modes, source=FORECASTS),
         dataset=DatasetEntry(dataset.name, dataset.fingerprint, "test",
                              horizons_s=tuple(dataset.horizons_s), rate_hz=dataset.rate_hz),

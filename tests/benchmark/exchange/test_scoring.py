@@ -111,7 +111,7 @@ def test_the_record_says_the_forecasts_came_from_a_file(dataset, cv_file):
     entry = record.predictor
     assert (entry.name, entry.distribution, entry.version, entry.source) == (
         "cv-file", "forecast-file", sha[:12], FORECASTS)
-    assert entry.config == {"file": "cv.npz", "sha256": sha}
+    assert entry.config == {"forecasts": "cv.npz", "forecasts_sha256": sha}
     assert (entry.inputs, entry.modes, entry.checkpoint_sha256) == (("positions",), 1, None)
     assert record.seed == 0 and record.runtime.instances_per_s is None
     assert record.dataset.fingerprint == dataset.fingerprint
