@@ -20,7 +20,6 @@ the provenance again from the records and refuses any difference.
 from __future__ import annotations
 
 import hashlib
-import importlib
 import json
 import math
 import shutil
@@ -37,6 +36,7 @@ import numpy as np
 from benchmark import __version__, estimates, paths
 from benchmark.compare import SUMMARY_TOLERANCE, RunGroup, load_group
 from benchmark.errors import PedbenchError, SubmissionError
+from benchmark.exchange.scoring import FORECASTS_FILE_KEY, FORECASTS_SHA256_KEY, score_forecasts
 from benchmark.fileio import atomic_file, dumps_json, sha256_file
 from benchmark.results import (
     INSTANCES_SUFFIX,
@@ -58,10 +58,6 @@ FORECASTS_DIR = "forecasts"
 DEFAULT_FINGERPRINT = "e61117116037f856290cfbe354379d3f2295e1bcbc2e60d7f27ed7ab64e2547c"
 #: Datasets whose build validate knows without being given it: name -> fingerprint.
 KNOWN_FINGERPRINTS = {paths.DEFAULT_DATASET: DEFAULT_FINGERPRINT}
-#: Keys of a forecast-file record's ``predictor.config``: the forecast file's name and the
-#: SHA-256 of its bytes (as ``pedbench score`` writes them).
-FORECASTS_FILE_KEY = "forecasts"
-FORECASTS_SHA256_KEY = "forecasts_sha256"
 #: Most bytes an archive may unpack to: far above the 3-seed default world (about 40 MB
 #: with its forecasts), far below a disk.
 MAX_UNPACKED_BYTES = 8 * 2**30
@@ -300,15 +296,10 @@ def check_fingerprint(member: str, record: Record, expected: tuple[str, str] | N
 Scorer = Callable[[Path, Any, str, Sequence[str]], InstanceTable]
 
 
-def forecast_scorer() -> Scorer | None:
-    """``benchmark.forecasts.score_forecasts`` where this pedbench has it, else None."""
-    try:
-        module = importlib.import_module("benchmark.forecasts")
-    except ModuleNotFoundError as exc:
-        if exc.name != "benchmark.forecasts":
-            raise
-        return None
-    return getattr(module, "score_forecasts", None)
+def forecast_scorer() -> Scorer:
+    """:func:`benchmark.exchange.scoring.score_forecasts`, giving only the per-instance
+    values (the one way validate re-scores a carried forecast file)."""
+    return lambda path, dataset, name, inputs: score_forecasts(path, dataset, name, inputs)[1]
 
 
 def check_rescored(member: str, table: InstanceTable, rescored: InstanceTable) -> None:
@@ -619,11 +610,6 @@ def check_forecasts(forecasts: Path, member: str, record: Record, table: Instanc
     """Re-score a carried forecast file on ``dataset`` (None: the default world) and refuse
     per-instance values (of ``member``) that it does not give exactly."""
     scorer = forecast_scorer()
-    if scorer is None:
-        raise SubmissionError(
-            f"{member}: comes from a forecast file, whose forecasts must be re-scored to be "
-            "checked, and this pedbench cannot score forecast files; validate it with a "
-            "pedbench that has 'pedbench score'")
     if dataset is None:
         from benchmark.data.catalog import resolve_dataset
 

@@ -48,12 +48,16 @@ from benchmark.results import (
     read_record,
     record_path,
 )
-from benchmark.submission import FORECASTS_FILE_KEY, FORECASTS_SHA256_KEY
 
 #: ``predictor.distribution`` of a record scored from a forecast file.
 DISTRIBUTION = "forecast-file"
 #: Hex digits of the file's SHA-256 that form ``predictor.version``.
 VERSION_DIGITS = 12
+
+#: Keys of a forecast-file record's ``predictor.config``: the forecast file's name and the
+#: SHA-256 of its bytes.
+FORECASTS_FILE_KEY = "forecasts"
+FORECASTS_SHA256_KEY = "forecasts_sha256"
 
 
 def score_forecasts(path: Path, dataset: Dataset, name: str,

@@ -327,9 +327,6 @@ def test_a_forecast_file_submission_carries_its_forecasts(forecast_records, tiny
     members = _members(archive)
     assert members["forecasts/mine.seed-0.npz"] == forecasts.read_bytes()
     dataset = open_dataset(tiny[0])
-    monkeypatch.setattr(submission, "forecast_scorer", lambda: None)
-    assert ("records/tiny/mine.instances.parquet: comes from a forecast file, whose forecasts "
-            "must be re-scored") in _refusal(archive, dataset)
 
     stored = read_table(record_path(results, "tiny", "mine"),
                         read_record(record_path(results, "tiny", "mine")))
