@@ -7,7 +7,7 @@ from collections.abc import Sequence
 from tabulate import tabulate
 
 from benchmark.compare import Difference
-from benchmark.leaderboard import set_title
+from benchmark.data.sets import set_title
 from benchmark.metrics import ECE, METRICS
 from benchmark.results import Estimate, Record
 

@@ -32,6 +32,7 @@ import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
 from benchmark import paths
+from benchmark.data.sets import EVALUATION_SETS, ordered_sets
 from benchmark.errors import ResultError
 from benchmark.fileio import write_bytes_atomic, write_json_atomic
 
@@ -47,9 +48,6 @@ PLUGIN, FORECASTS = "plugin", "forecasts"
 SOURCES = (PLUGIN, FORECASTS)
 #: Between a predictor's name and its seed in the file name of a record of seed s > 0.
 SEED_SEPARATOR = "@seed-"
-#: The evaluation sets every dataset has, in table order; a dataset may declare more, which
-#: follow these in name order (:func:`ordered_sets`).
-EVALUATION_SETS = ("full", "motion_changes")
 _HORIZON_KEY = re.compile(r"^\d+\.\d$")
 #: Mode weights may exceed 1 by the forecast validator's tolerance on their sum.
 _WEIGHT_SLACK = 1e-6
@@ -76,14 +74,6 @@ def horizon_key(horizon_s: float) -> str:
 def by_horizon(keys: Iterable[str]) -> tuple[str, ...]:
     """Horizon keys in increasing seconds."""
     return tuple(sorted(keys, key=float))
-
-
-def ordered_sets(names: Iterable[str]) -> tuple[str, ...]:
-    """Evaluation-set names in table order: ``full``, ``motion_changes``, then the others by
-    name (the order in which datasets declare and records hold them)."""
-    names = set(names)
-    return (tuple(s for s in EVALUATION_SETS if s in names)
-            + tuple(sorted(names - set(EVALUATION_SETS))))
 
 
 # --- the record --------------------------------------------------------------------------

@@ -90,15 +90,11 @@ import pandas as pd
 from benchmark import locking, paths, replacing
 from benchmark.data import verified
 from benchmark.data.content import file_hashes
-from benchmark.data.subsets import (
-    MOTION_CHANGE_SEED,
-    MOTION_CHANGE_THRESHOLD_M,
-    motion_changes,
-)
+from benchmark.data.sets import EVALUATION_SETS, MOTION_CHANGES, ordered_sets
+from benchmark.data.subsets import motion_changes_set
 from benchmark.errors import DatasetError
 from benchmark.fileio import sha256_file, write_json_atomic
 from benchmark.protocol import History, NDArrayF64, NDArrayI64
-from benchmark.results import EVALUATION_SETS
 
 FORMAT_NAME = "pedbench-dataset"
 FORMAT_VERSION = 2
@@ -448,20 +444,11 @@ class DatasetWriter:
                 np.save(folder / f"{field}.npy", np.ascontiguousarray(getattr(arrays, field)))
             all_counts[split] = int(len(arrays.instance_id))
         test = self._splits["test"]
-        subset, n_changes = motion_changes(
-            test.history, test.future, timestamps, future_timestamps,
-            threshold_m=MOTION_CHANGE_THRESHOLD_M, seed=MOTION_CHANGE_SEED,
-        )
-        np.save(self.tmp_dir / "splits" / "test" / "motion_changes.npy", subset)
-        all_counts["motion_changes"] = int(len(subset))
-        declared = {
-            "motion_changes": {
-                "split": "test",
-                "cv_ade_threshold_m": MOTION_CHANGE_THRESHOLD_M,
-                "seed": MOTION_CHANGE_SEED,
-                "changes": n_changes,
-            }
-        }
+        subset, definition = motion_changes_set(test.history, test.future, timestamps,
+                                                future_timestamps)
+        np.save(self.tmp_dir / "splits" / "test" / f"{MOTION_CHANGES}.npy", subset)
+        all_counts[MOTION_CHANGES] = int(len(subset))
+        declared = {MOTION_CHANGES: {"split": "test", **definition}}
         for set_name, (rows, definition) in sorted((subsets or {}).items()):
             self._write_subset(set_name, rows, len(test.instance_id))
             declared[set_name] = {"split": "test", **dict(definition)}
@@ -846,9 +833,7 @@ class Dataset:
     def evaluation_sets(self) -> tuple[str, ...]:
         """Every evaluation set of the dataset in table order: ``full``, ``motion_changes``,
         then those the manifest's ``subsets`` adds, by name."""
-        declared = self.manifest.get("subsets") or {}
-        extra = sorted(name for name in declared if name not in EVALUATION_SETS)
-        return (*EVALUATION_SETS, *extra)
+        return ordered_sets((*EVALUATION_SETS, *(self.manifest.get("subsets") or {})))
 
     @cached_property
     def _expected_arrays(self) -> dict[str, tuple[tuple[int | None, ...], np.dtype, str]]:
@@ -1187,7 +1172,7 @@ def _manifest_problem(m: Mapping[str, Any]) -> str | None:
         ("crop_size", lambda v: v is None or whole(1)(v), "null or a whole number of pixels"),
         ("keypoints", lambda v: v is None or isinstance(v, dict), "null or an object"),
         ("counts", lambda v: isinstance(v, dict) and all(s in v for s in SPLITS) and all(
-            whole(0)(v[k]) for k in (*SPLITS, "motion_changes", "crops", *(m.get("subsets") or
+            whole(0)(v[k]) for k in (*SPLITS, MOTION_CHANGES, "crops", *(m.get("subsets") or
                                                                            ())) if k in v),
          "an object with whole numbers >= 0 for " + ", ".join(SPLITS)
          + " and each evaluation set"),

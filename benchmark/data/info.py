@@ -7,14 +7,15 @@ import json
 from tabulate import tabulate
 
 from benchmark.data.format import SKIPPED_IMAGES, SPLITS, Dataset
+from benchmark.data.sets import MOTION_CHANGES
 
 
 def describe(dataset: Dataset) -> str:
     m = dataset.manifest
     counts = m["counts"]
     rows = [[split, counts.get(split, 0)] for split in SPLITS]
-    rows.append(["test: motion_changes", counts.get("motion_changes", 0)])
-    changes = m.get("subsets", {}).get("motion_changes", {})
+    rows.append([f"test: {MOTION_CHANGES}", counts.get(MOTION_CHANGES, 0)])
+    changes = m.get("subsets", {}).get(MOTION_CHANGES, {})
     lines = [
         f"dataset   {dataset.name}",
         f"path      {dataset.path}",
@@ -32,7 +33,7 @@ def describe(dataset: Dataset) -> str:
         f"{changes.get('cv_ade_threshold_m', '?')} m plus as many drawn at random "
         f"(seed {changes.get('seed', '?')})",
     ]
-    other = {k: v for k, v in counts.items() if k not in (*SPLITS, "motion_changes", "crops")}
+    other = {k: v for k, v in counts.items() if k not in (*SPLITS, MOTION_CHANGES, "crops")}
     if other:
         lines += ["", "other counts: " + json.dumps(other, sort_keys=True)]
     skipped = dataset.skipped_images()

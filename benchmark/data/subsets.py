@@ -8,6 +8,8 @@ history positions, as the ``cv`` predictor does.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from benchmark.protocol import NDArrayF64, NDArrayI64
@@ -48,3 +50,14 @@ def motion_changes(
     rng = np.random.default_rng(seed)
     drawn = rng.choice(rest, size=min(len(changes), len(rest)), replace=False)
     return np.sort(np.concatenate([changes, drawn])).astype(np.int64), int(len(changes))
+
+
+def motion_changes_set(
+    history: NDArrayF64, future: NDArrayF64, timestamps: NDArrayF64, future_timestamps: NDArrayF64
+) -> tuple[NDArrayI64, dict[str, Any]]:
+    """The motion-changes set of a test split at the fixed threshold and seed: its sorted rows
+    and the definition a manifest stores for it (threshold, seed, number of changes)."""
+    rows, changes = motion_changes(history, future, timestamps, future_timestamps,
+                                   threshold_m=MOTION_CHANGE_THRESHOLD_M, seed=MOTION_CHANGE_SEED)
+    return rows, {"cv_ade_threshold_m": MOTION_CHANGE_THRESHOLD_M, "seed": MOTION_CHANGE_SEED,
+                  "changes": changes}

@@ -21,12 +21,13 @@ from pathlib import Path
 from typing import Any
 
 from benchmark import compare
+from benchmark.data.sets import INITIATION, MOTION_CHANGES
 from benchmark.experiments.leakage import TRAJECTORY_OF_ANCHOR
 from benchmark.experiments.plan import BASELINE, LeakPlan, Variant
 from benchmark.fileio import write_json_atomic, write_text_atomic
 from benchmark.results import horizon_key
 
-SETS = ("initiation", "motion_changes")
+SETS = (INITIATION, MOTION_CHANGES)
 METRIC_NAMES = ("predRMS", "NLL")
 #: Digits of a difference: millimetres for predRMS (the README's intervals), 0.01 nat for NLL.
 DIFFERENCE_DECIMALS = {"predRMS": 3, "NLL": 2}

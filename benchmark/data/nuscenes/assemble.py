@@ -24,6 +24,7 @@ from benchmark.data.format import CROPS, SPLITS, Dataset, DatasetWriter, SplitAr
 from benchmark.data.nuscenes.cropfile import CropFile
 from benchmark.data.nuscenes.scene import SUMMARY, VIEWS
 from benchmark.data.nuscenes.splits import divide_instances
+from benchmark.data.sets import INITIATION
 
 #: Manifest definition of the ``initiation`` evaluation set (DESIGN §2).
 INITIATION_DEFINITION = {
@@ -116,7 +117,7 @@ def assemble(scenes: Sequence[FinishedScene], crops: CropFile, out: Path, *, nam
             in_window = _write_scenes(writer, scenes, first_rows[:-1], seed, history_steps,
                                       future_steps, initiations)
             subsets = None if initiations is None else {
-                "initiation": (in_window, INITIATION_DEFINITION)}
+                INITIATION: (in_window, INITIATION_DEFINITION)}
             views = np.concatenate([np.load(s.folder / VIEWS) for s in scenes]) if scenes \
                 else np.zeros((0, 3))
             writer.write_skipped_images([(file, reason) for s in scenes
