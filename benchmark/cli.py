@@ -550,6 +550,7 @@ def _add_common(p: argparse.ArgumentParser, *, dataset: bool = True, results: bo
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from benchmark.data.eth_ucy.folds import SCENES as ETH_UCY_SCENES
     from benchmark.pose import BACKENDS as POSE_BACKENDS
 
     parser = argparse.ArgumentParser(prog="pedbench", description=__doc__.splitlines()[0])
@@ -680,9 +681,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_global_flags(b)
     b.set_defaults(func=cmd_build)
     b = bsub.add_parser("eth-ucy", help="ETH/UCY (Social-GAN text format), one fold or all")
-    b.add_argument("--path", required=True, help="folder holding eth/ hotel/ univ/ zara1/ zara2/")
+    b.add_argument("--path", required=True, help=f"folder holding {'/ '.join(ETH_UCY_SCENES)}/")
     b.add_argument("--scene", required=True,
-                   choices=["eth", "hotel", "univ", "zara1", "zara2", "all"])
+                   choices=[*ETH_UCY_SCENES, "all"])
     b.add_argument("--out", required=True, help="dataset folder (with --scene all: a parent)")
     b.add_argument("--min-pedestrians", type=_whole(1), default=2,
                    help="complete pedestrians a window needs (Social-GAN: 2; 1 keeps all)")

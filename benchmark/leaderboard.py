@@ -24,6 +24,10 @@ import numpy as np
 
 from benchmark import bootstrap, compare
 from benchmark.compare import RunGroup, group_value
+from benchmark.data.eth_ucy.folds import DATASET_PREFIX as ETH_UCY_PREFIX
+from benchmark.data.eth_ucy.folds import FUTURE_STEPS, HISTORY_STEPS, RATE_HZ
+from benchmark.data.eth_ucy.folds import SCENES as ETH_UCY_SCENES
+from benchmark.data.sets import ordered_sets, set_title
 from benchmark.errors import ResultError
 from benchmark.metrics import (
     CALIBRATION_BINS,
@@ -34,13 +38,9 @@ from benchmark.metrics import (
     mode_calibration,
 )
 from benchmark.published import PUBLISHED_ETH_UCY, PublishedEthUcy
-from benchmark.results import ordered_sets
 
-SET_TITLES = {"full": "Full", "motion_changes": "Motion changes", "initiation": "Initiation"}
 #: Row blocks: the metrics of the paper's Table I, then the calibration of the mode weights.
 BLOCK_ORDER = (*TABLE_METRICS, ECE.name)
-ETH_UCY_PREFIX = "eth-ucy-"
-ETH_UCY_SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
 
 
 @dataclass(frozen=True)
@@ -78,12 +78,6 @@ class DatasetTable:
     @property
     def has_calibration(self) -> bool:
         return any(b.metric == ECE.name for b in self.blocks)
-
-
-def set_title(name: str) -> str:
-    """Title of an evaluation set in tables: "Full", "Motion changes", "Initiation"; any
-    other name as words ("late_start" -> "Late start")."""
-    return SET_TITLES.get(name) or name.replace("_", " ").capitalize()
 
 
 def metric_info(metric: str) -> MetricInfo:
@@ -442,9 +436,9 @@ def _markdown_eth_ucy(t: EthUcyTable) -> list[str]:
     header = ["Predictor", "Forecast", "K"] + _eth_header(t)
     align = "|" + "|".join(["---", "---", "---:"] + ["---:"] * (len(header) - 3)) + "|"
     lines = ["## ETH/UCY leave-one-scene-out", "",
-             f"ADE / FDE in metres at {_horizon_label(t.horizon)} (8 observed, 12 predicted "
-             "steps at 2.5 Hz). AVG is the mean over the five scenes, shown only when a "
-             "predictor has all of them. " + ETH_UCY_NOTE, "",
+             f"ADE / FDE in metres at {_horizon_label(t.horizon)} ({HISTORY_STEPS} observed, "
+             f"{FUTURE_STEPS} predicted steps at {RATE_HZ:g} Hz). AVG is the mean over the "
+             "five scenes, shown only when a predictor has all of them. " + ETH_UCY_NOTE, "",
              "| " + " | ".join(header) + " |", align]
     for row in t.rows:
         shown = [f"{_fmt(a, 2)} / {_fmt(f, 2)}" for a, f in row.cells]

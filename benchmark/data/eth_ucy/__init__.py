@@ -1,22 +1,33 @@
 """ETH/UCY pedestrian trajectories (Social-GAN text format) as leave-one-scene-out datasets.
 
 ``build(path, scene, out)`` writes the fold of one scene, ``build_all(path, out_dir)`` all
-five; :class:`WindowOptions` holds the windowing (Social-GAN's protocol by default). The
-protocol decisions are documented in ``docs/eth_ucy.md``.
+five; :class:`WindowOptions` holds the windowing (Social-GAN's protocol by default) and
+:mod:`~benchmark.data.eth_ucy.folds` the protocol's scenes and sampling. The protocol
+decisions are documented in ``docs/eth_ucy.md``. Names load on first use, so reading
+:mod:`~benchmark.data.eth_ucy.folds` does not load the builder.
 """
 
-from benchmark.data.eth_ucy.builder import SCENES, build, build_all, dataset_name, scene_files
-from benchmark.data.eth_ucy.reader import Recording, read_recording
-from benchmark.data.eth_ucy.windows import WindowOptions, cut_windows
+from __future__ import annotations
 
-__all__ = [
-    "SCENES",
-    "Recording",
-    "WindowOptions",
-    "build",
-    "build_all",
-    "cut_windows",
-    "dataset_name",
-    "read_recording",
-    "scene_files",
-]
+import importlib
+from typing import Any
+
+#: Each public name and the module it lives in.
+_HOMES = {
+    "SCENES": "folds",
+    "dataset_name": "folds",
+    "build": "builder",
+    "build_all": "builder",
+    "scene_files": "builder",
+    "Recording": "reader",
+    "read_recording": "reader",
+    "WindowOptions": "windows",
+    "cut_windows": "windows",
+}
+__all__ = sorted(_HOMES)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _HOMES:
+        return getattr(importlib.import_module(f"{__name__}.{_HOMES[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -7,7 +7,7 @@ The input is the Social-GAN folder layout, one fold per scene::
     <path>/<scene>/test/*.txt     the scene's own complete recording(s)
 
 and each split folder becomes the dataset split of the same name. Positions only (no
-crops), 2.5 Hz, 8 observed and 12 predicted steps, horizons 1.6/3.2/4.8 s.
+crops), sampled and scored as :mod:`benchmark.data.eth_ucy.folds` declares.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from benchmark.data.eth_ucy.folds import HORIZONS_S, RATE_HZ, SCENES, dataset_name
 from benchmark.data.eth_ucy.reader import Recording, read_recording
 from benchmark.data.eth_ucy.windows import WindowOptions, cut_windows
 from benchmark.data.format import (
@@ -36,16 +37,9 @@ from benchmark.data.format import (
 from benchmark.errors import DatasetError
 from benchmark.fileio import sha256_file
 
-SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
-RATE_HZ = 2.5
-HORIZONS_S = (1.6, 3.2, 4.8)
 #: Bumped whenever the same inputs and options would give different instances.
 BUILDER_VERSION = 1
 SOURCE_KIND = "eth-ucy"
-
-
-def dataset_name(scene: str) -> str:
-    return f"eth-ucy-{scene}"
 
 
 def scene_files(path: Path, scene: str) -> dict[str, list[Path]]:

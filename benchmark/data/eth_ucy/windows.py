@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmark.data.eth_ucy.folds import FUTURE_STEPS, HISTORY_STEPS
 from benchmark.data.eth_ucy.reader import Recording
 from benchmark.errors import DatasetError
 from benchmark.protocol import NDArrayI64
@@ -40,8 +41,9 @@ class WindowOptions:
     """How instances are cut; all of it is recorded in the manifest's builder options.
 
     Attributes:
-        history_steps: observed steps per instance (8 in the standard protocol).
-        future_steps: predicted steps per instance (12).
+        history_steps: observed steps per instance (default: the protocol's,
+            :mod:`benchmark.data.eth_ucy.folds`).
+        future_steps: predicted steps per instance (default: the protocol's).
         stride: windows start at every ``stride``-th distinct frame id (Social-GAN's skip).
         min_pedestrians: fewest complete pedestrians a window needs to be kept (Social-GAN:
             more than ``min_ped`` = 1, so 2); 1 keeps every window.
@@ -49,8 +51,8 @@ class WindowOptions:
             sliding over distinct frame ids regardless of their spacing.
     """
 
-    history_steps: int = 8
-    future_steps: int = 12
+    history_steps: int = HISTORY_STEPS
+    future_steps: int = FUTURE_STEPS
     stride: int = 1
     min_pedestrians: int = 2
     frame_step: int | None = 10
