@@ -59,6 +59,8 @@ from benchmark.data.nuscenes.interpolate import GRID_STEP_US
 from benchmark.data.nuscenes.jsontable import read_table
 from benchmark.data.nuscenes.scene import (
     ANCHORS,
+    FUTURE_STEPS,
+    HISTORY_STEPS,
     SUMMARY,
     ScenePlan,
     SceneSettings,
@@ -71,8 +73,6 @@ from benchmark.data.nuscenes.views import ViewThresholds
 from benchmark.errors import DatasetError
 from benchmark.scaleout import open_executor, slots, worker_count, worker_death
 
-HISTORY_STEPS = 10
-FUTURE_STEPS = 30
 HORIZONS_S = (1.0, 2.0, 3.0)
 #: Bumped whenever a scene's output changes meaning, so old work folders are not reused.
 SCENE_OUTPUT_VERSION = 6

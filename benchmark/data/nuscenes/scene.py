@@ -41,6 +41,9 @@ from benchmark.data.nuscenes.views import ViewThresholds, camera_views, crop_vie
 from benchmark.fileio import write_json_atomic
 
 ANCHORS = ("all", "keyframe")
+#: Grid steps of an instance's history (t0 included) and of its future, 10 Hz.
+HISTORY_STEPS = 10
+FUTURE_STEPS = 30
 SUMMARY = "summary.json"
 VIEWS = "views.npy"
 
@@ -52,8 +55,8 @@ class SceneSettings:
     anchor: str = "all"
     stride: int = 1
     crop_size: int = DEFAULT_CROP_SIZE
-    history_steps: int = 10
-    future_steps: int = 30
+    history_steps: int = HISTORY_STEPS
+    future_steps: int = FUTURE_STEPS
     thresholds: ViewThresholds = field(default_factory=ViewThresholds)
 
 
