@@ -94,6 +94,7 @@ from benchmark.data.sets import EVALUATION_SETS, MOTION_CHANGES, ordered_sets
 from benchmark.data.subsets import motion_changes_set
 from benchmark.errors import DatasetError
 from benchmark.fileio import sha256_file, write_json_atomic
+from benchmark.pose import NUM_KEYPOINTS
 from benchmark.protocol import History, NDArrayF64, NDArrayI64
 
 FORMAT_NAME = "pedbench-dataset"
@@ -109,7 +110,6 @@ SKIPPED_IMAGES = "skipped_images.csv"
 SKIPPED_COLUMNS = ("file", "reason")
 TABLES = ("tracks", "frames")
 SPLITS = ("train", "val", "test")
-NUM_KEYPOINTS = 17
 #: The name of a dataset whose folder name gives no letter or digit to derive one from.
 FALLBACK_NAME = "dataset"
 _SPLIT_ARRAYS = {

@@ -18,9 +18,10 @@ from __future__ import annotations
 import shutil
 from concurrent.futures import FIRST_COMPLETED, Future, wait
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import pandas as pd
 from numpy.typing import NDArray
 
 from benchmark.data.format import (
@@ -33,6 +34,9 @@ from benchmark.data.format import (
 )
 from benchmark.pose import NUM_KEYPOINTS, PoseError, check_backend
 from benchmark.scaleout import check_workers, open_executor, slots, worker_count, worker_death
+
+if TYPE_CHECKING:
+    from benchmark.data.synthetic.extras import TrueJoints
 
 CHUNK_ROWS = 4096
 
@@ -78,6 +82,7 @@ def add_keypoints(dataset: Dataset, backend: str, *, dataroot: Path | None = Non
 
 
 def _oracle(dataset: Dataset, dataroot: Path | None) -> tuple[NDArray[np.float32], str]:
+    from benchmark.data.nuscenes.crops import crop_windows
     from benchmark.data.synthetic.extras import read_joints
     from benchmark.pose.oracle import VERSION, oracle_keypoints
 
@@ -90,7 +95,42 @@ def _oracle(dataset: Dataset, dataroot: Path | None) -> tuple[NDArray[np.float32
         raise PoseError(f"the oracle backend needs the synthetic dataroot dataset "
                         f"{dataset.name!r} was built from; pass it with --dataroot")
     joints = read_joints(Path(dataroot), source["version"])
-    return oracle_keypoints(dataset.table("frames"), len(dataset.crops), joints), VERSION
+    rows, true = joints_of_crops(dataset.table("frames"), joints)
+    boxes = rows[["box_x0", "box_y0", "box_x1", "box_y1"]].to_numpy(np.float64)
+    keypoints = oracle_keypoints(rows["crop_index"].to_numpy(np.int64), crop_windows(boxes),
+                                 true, len(dataset.crops))
+    return keypoints, VERSION
+
+
+def joints_of_crops(frames: pd.DataFrame, joints: TrueJoints
+                    ) -> tuple[pd.DataFrame, NDArray[np.float32]]:
+    """The frames rows of the crops that show a rendered pedestrian, one per crop row, and
+    their (N, 17, 3) true joints. A crop whose pedestrian the image does not show although
+    its annotated box is on screen is left out, so its keypoints stay zero: the box of
+    smoothed annotations (``--smoothing``) can lie metres from the body.
+
+    Args:
+        frames: the dataset's ``frames`` table (``crop_index``, ``sample_data_token``,
+            ``instance_token``, ``box_x0`` .. ``box_y1``).
+        joints: the dataroot's true joints.
+
+    Raises:
+        PoseError: a pedestrian the joints table never names, so the dataset was built
+            from another dataroot.
+    """
+    rows = frames[frames["crop_index"] >= 0].drop_duplicates("crop_index")
+    index = joints.index()
+    pairs = zip(rows["sample_data_token"].tolist(), rows["instance_token"].tolist(), strict=True)
+    found = np.array([index.get(pair, -1) for pair in pairs], dtype=np.int64)
+    drawn = set(joints.instance_tokens.tolist())
+    foreign = (found < 0) & ~rows["instance_token"].isin(drawn).to_numpy()
+    if foreign.any():
+        first = rows.iloc[int(np.argmax(foreign))]
+        raise PoseError(
+            f"the dataroot's joints table has no row for image {first['sample_data_token']} "
+            f"and pedestrian {first['instance_token']}: the dataset was not built from this "
+            "dataroot; pass the dataroot it was built from (--dataroot)")
+    return rows[found >= 0], joints.joints[found[found >= 0]]
 
 
 def _estimated(dataset: Dataset, backend: str, progress: bool, chunk_rows: int, workers: int,
