@@ -6,7 +6,7 @@ the variant's stored per-instance values (two-level paired bootstrap over the se
 pedestrians, 2000 resamples, 95 % interval), on ``initiation`` and ``motion_changes``, for
 predRMS and NLL at each horizon; negative = P better. Rows: evaluation set, anchor,
 smoothing level; beside them the leak the variant's anchor shows a model (median and 90th
-percentile, seconds; :mod:`benchmark.experiments.leakage`).
+percentile, seconds; :mod:`benchmark.experiments.leak_measure`).
 
 With several training seeds, a cell is the mean of the seeds' differences, the interval
 over seeds and pedestrians, and the range (min…max) of the seeds' differences.
@@ -22,8 +22,8 @@ from typing import Any
 
 from benchmark import compare
 from benchmark.data.sets import INITIATION, MOTION_CHANGES
-from benchmark.experiments.leakage import TRAJECTORY_OF_ANCHOR
-from benchmark.experiments.plan import BASELINE, LeakPlan, Variant
+from benchmark.experiments.leak_measure import TRAJECTORY_OF_ANCHOR
+from benchmark.experiments.leak_plan import BASELINE, LeakPlan, Variant
 from benchmark.fileio import write_json_atomic, write_text_atomic
 from benchmark.results import horizon_key
 

@@ -8,7 +8,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from benchmark.experiments import plan as plan_module
+from benchmark.experiments import leak_plan
 
 HELP = ("the annotation-leak experiment: worlds that differ only in annotation smoothing, "
         "each built with each anchor, dipa and the appearance predictors trained and compared "
@@ -27,20 +27,20 @@ def add_parser(sub: argparse._SubParsersAction,
     p = sub.add_parser("experiment", help="run an experiment (a grid of datasets)")
     esub = p.add_subparsers(dest="experiment", required=True, metavar="EXPERIMENT")
     e = esub.add_parser("leak", help=HELP, description=HELP[0].upper() + HELP[1:] + ".")
-    default_levels = ",".join(f"{v:g}" for v in plan_module.DEFAULT_SMOOTHING_S)
+    default_levels = ",".join(f"{v:g}" for v in leak_plan.DEFAULT_SMOOTHING_S)
     e.add_argument("--smoothing", metavar="S,S,...",
                    help=f"annotation smoothing levels, seconds, each in [0, 5] (default "
                    f"{default_levels}); synthetic world only")
     e.add_argument("--anchors", default="all,keyframe", help="builder anchors (default "
                    "all,keyframe)")
-    e.add_argument("--predictors", default=",".join(plan_module.DEFAULT_PREDICTORS),
+    e.add_argument("--predictors", default=",".join(leak_plan.DEFAULT_PREDICTORS),
                    help="predictors, including dipa, the baseline (default dipa,app_pose)")
     e.add_argument("--seeds", type=_whole, default=1, help="training seeds 0..N-1 (default 1)")
-    e.add_argument("--scenes", type=_whole, default=plan_module.DEFAULT_SCENES,
-                   help=f"scenes of the synthetic world (default {plan_module.DEFAULT_SCENES})")
-    e.add_argument("--epochs", type=_whole, default=plan_module.DEFAULT_EPOCHS,
+    e.add_argument("--scenes", type=_whole, default=leak_plan.DEFAULT_SCENES,
+                   help=f"scenes of the synthetic world (default {leak_plan.DEFAULT_SCENES})")
+    e.add_argument("--epochs", type=_whole, default=leak_plan.DEFAULT_EPOCHS,
                    help=f"training epochs of every predictor (default "
-                   f"{plan_module.DEFAULT_EPOCHS}; the same in every variant)")
+                   f"{leak_plan.DEFAULT_EPOCHS}; the same in every variant)")
     e.add_argument("--out", default="leak-experiment",
                    help="experiment folder (default ./leak-experiment); re-run to resume")
     e.add_argument("--dataroot", help="a real nuScenes dataroot: the anchor axis only")
@@ -57,13 +57,13 @@ def add_parser(sub: argparse._SubParsersAction,
 def cmd_experiment(args: argparse.Namespace) -> int:
     from benchmark import paths
     from benchmark.experiments import leak
-    from benchmark.experiments.plan import ExperimentError
+    from benchmark.experiments.leak_plan import ExperimentError
     from benchmark.experiments.timings import Timings, stage_totals
 
     if args.workers < 1:
         raise ExperimentError(f"--workers must be at least 1, got {args.workers}")
     out = paths.folder_path(args.out, "--out")
-    plan = plan_module.make_plan(
+    plan = leak_plan.make_plan(
         out, smoothing=args.smoothing, anchors=args.anchors, predictors=args.predictors,
         seeds=args.seeds, scenes=args.scenes, epochs=args.epochs,
         dataroot=Path(args.dataroot) if args.dataroot else None, version=args.version,

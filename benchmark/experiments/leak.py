@@ -6,7 +6,7 @@ Stages, each skipped when its output is already there (so an interrupted run res
    (:func:`benchmark.data.synthetic.generate`, ``workers`` processes).
 2. **annotate** (per smoothing level): an annotation variant of the rendered world that
    shares its images (:func:`benchmark.data.synthetic.variants.write_variant`), and the
-   leak measured on it (:mod:`benchmark.experiments.leakage`).
+   leak measured on it (:mod:`benchmark.experiments.leak_measure`).
 3. **variants** (per smoothing level × anchor, in parallel): build the dataset (oracle
    keypoints when a predictor needs them and the dataroot is synthetic), then train and
    evaluate every predictor for every seed through the ordinary runner, which writes
@@ -35,8 +35,8 @@ from typing import Any
 
 from benchmark.data.format import Dataset, open_dataset
 from benchmark.errors import SchedulerError
-from benchmark.experiments import leakage
-from benchmark.experiments.plan import LeakPlan, Variant, claim
+from benchmark.experiments import leak_measure
+from benchmark.experiments.leak_plan import LeakPlan, Variant, claim
 from benchmark.experiments.timings import Timings
 from benchmark.fileio import write_json_atomic
 
@@ -188,10 +188,10 @@ def _annotate(plan: LeakPlan, timings: Timings) -> None:
             timings.set(f"annotate_s/{label}", time.perf_counter() - began)
         if label not in leaks:
             began = time.perf_counter()
-            leads = leakage.measure(plan.world.with_options(smoothing_s=level))
+            leads = leak_measure.measure(plan.world.with_options(smoothing_s=level))
             leaks[label] = {"smoothing_s": level, "left_out": leads.left_out,
-                            "keyframes": leakage.summarize(leads.keyframes).as_json(),
-                            "grid": leakage.summarize(leads.grid).as_json()}
+                            "keyframes": leak_measure.summarize(leads.keyframes).as_json(),
+                            "grid": leak_measure.summarize(leads.grid).as_json()}
             write_json_atomic(leak_path, leaks)
             timings.set(f"leak_s/{label}", time.perf_counter() - began)
 

@@ -1,6 +1,6 @@
 """The leak of the synthetic world at each smoothing level (a measurement script, not a test).
 
-For each level, the leak distribution of ``benchmark.experiments.leakage`` over the test
+For each level, the leak distribution of ``benchmark.experiments.leak_measure`` over the test
 initiations of the world: keyframes (what ``--anchor keyframe`` shows) and the 10 Hz grid
 (what ``--anchor all`` shows). No image is rendered: the motion and annotations are
 recomputed from the generator, so this takes about a second per level.
@@ -17,7 +17,7 @@ from __future__ import annotations
 import argparse
 
 from benchmark.data.synthetic import DEFAULT_CONFIG
-from benchmark.experiments.leakage import measure, summarize
+from benchmark.experiments.leak_measure import measure, summarize
 
 
 def main() -> None:

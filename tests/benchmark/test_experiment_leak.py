@@ -20,8 +20,8 @@ from benchmark.data.synthetic.names import scene_names
 from benchmark.data.synthetic.scene import scene_motion
 from benchmark.data.synthetic.variants import write_variant
 from benchmark.errors import PedbenchError
-from benchmark.experiments import leak, leakage
-from benchmark.experiments.plan import make_plan
+from benchmark.experiments import leak, leak_measure
+from benchmark.experiments.leak_plan import make_plan
 from benchmark.results import read_record
 
 TINY = SynthConfig(scenes=2, scene_duration_s=6.0, image_width=160, image_height=90,
@@ -88,34 +88,35 @@ _T = np.arange(0.0, 4.01, 0.5)
 )
 def test_lead_is_onset_minus_leaving_the_standstill(positions, expected) -> None:
     xy = np.stack([positions, np.zeros_like(positions)], axis=-1)
-    assert leakage.lead_s(_T, xy, np.zeros(2), 0.2, 2.0) == pytest.approx(expected)
+    assert leak_measure.lead_s(_T, xy, np.zeros(2), 0.2, 2.0) == pytest.approx(expected)
 
 
 def test_leak_summary_clips_negative_leads() -> None:
-    summary = leakage.summarize([-0.5, 0.0, 0.2, 0.4])
+    summary = leak_measure.summarize([-0.5, 0.0, 0.2, 0.4])
     assert (summary.n, summary.median_s, summary.share_leaking) == (4, 0.1, 0.5)
     assert summary.p90_s == pytest.approx(0.34)
-    assert leakage.summarize([]).n == 0
+    assert leak_measure.summarize([]).n == 0
 
 
 @pytest.fixture(scope="module")
-def leads_by_smoothing() -> dict[float, leakage.Leads]:
-    return {s: leakage.measure(STARTS.with_options(smoothing_s=s)) for s in (0.0, 1.5, 3.0, 4.5)}
+def leads_by_smoothing() -> dict[float, leak_measure.Leads]:
+    return {s: leak_measure.measure(STARTS.with_options(smoothing_s=s))
+            for s in (0.0, 1.5, 3.0, 4.5)}
 
 
 def test_no_smoothing_leaks_nothing_at_keyframes(leads_by_smoothing) -> None:
     leads = leads_by_smoothing[0.0]
     assert len(leads.keyframes) >= 40
     assert (leads.keyframes <= 0).all()  # the causal anchor: exactly zero leak
-    summary = leakage.summarize(leads.keyframes)
+    summary = leak_measure.summarize(leads.keyframes)
     assert summary.median_s == summary.p90_s == summary.share_leaking == 0.0
 
 
 def test_leak_grows_with_smoothing(leads_by_smoothing) -> None:
     for trajectory in ("keyframes", "grid"):
-        medians = [leakage.summarize(leads_by_smoothing[s].of(trajectory)).median_s
+        medians = [leak_measure.summarize(leads_by_smoothing[s].of(trajectory)).median_s
                    for s in (0.0, 1.5, 3.0, 4.5)]
-        p90 = [leakage.summarize(leads_by_smoothing[s].of(trajectory)).p90_s
+        p90 = [leak_measure.summarize(leads_by_smoothing[s].of(trajectory)).p90_s
                for s in (0.0, 1.5, 3.0, 4.5)]
         assert medians == sorted(medians) and p90 == sorted(p90), trajectory
         assert medians[-1] > 0.3 and p90[-1] > p90[0] + 0.3, trajectory
@@ -192,7 +193,7 @@ def test_bad_options_are_one_sentence_before_any_work(tmp_path, capsys, args, me
 def test_an_out_holding_another_experiment_is_refused(tmp_path, capsys) -> None:
     out = tmp_path / "exp"
     first = make_plan(out, smoothing="0,1", scenes=3)
-    from benchmark.experiments.plan import claim
+    from benchmark.experiments.leak_plan import claim
 
     claim(first)
     (out / "datasets").mkdir()
@@ -365,7 +366,7 @@ def test_a_real_dataroot_runs_the_anchor_axis(tmp_path, capsys) -> None:
 def test_with_several_seeds_a_cell_shows_their_range_and_the_figure_draws_it(tmp_path) -> None:
     from benchmark.experiments.answer import Cell, Row, markdown, matrix
     from benchmark.experiments.figure import answer_figure
-    from benchmark.experiments.plan import Variant
+    from benchmark.experiments.leak_plan import Variant
 
     cells = {(m, h): Cell(-0.1, (-0.15, -0.05), (-0.2, 0.01), 120)
              for m in ("predRMS", "NLL") for h in ("1.0", "2.0", "3.0")}
