@@ -21,47 +21,27 @@ A dataset is a folder::
     skipped_images.csv            optional: file, reason of each source image the build
                                   skipped (written only when one was)
 
-The manifest lists every file twice over: ``sha256`` and ``bytes`` are about the bytes on
-disk (what loading and ``pedbench verify`` check), ``content_sha256`` is about what the file
-holds (:mod:`benchmark.data.content`): an array's canonical dtype, shape and little-endian
-C-order values, a table's column names, types and values, a JSON or CSV file's bytes.
+The manifest lists every file with ``sha256`` and ``bytes`` (the bytes on disk, which loading
+and ``pedbench verify`` check) and ``content_sha256`` (what the file holds,
+:mod:`benchmark.data.content`).
 
-The **fingerprint** is a function of content only (DESIGN §5.3), so the same data built on
-any machine, by any supported numpy/pandas/pyarrow, into any folder, has one fingerprint:
-the SHA-256 of the canonical JSON (sorted keys, no spaces) of
+The **fingerprint** (:func:`fingerprint_of`, DESIGN §5.3) is the SHA-256 of the canonical
+JSON of every manifest field that describes the data (all but
+:data:`UNFINGERPRINTED_FIELDS`) and the sorted (relative path, content hash) pairs, so the
+same data has one fingerprint on any machine, with any supported numpy/pandas/pyarrow, in any
+folder. Another format version is refused with one sentence (:func:`old_format_message`).
 
-- every manifest field that describes the data: format and version, source, builder
-  options, rate, history and future lengths, horizons, crop size, keypoints, evaluation-set
-  definitions and counts (anything a builder adds enters too), and
-- the sorted (relative path, content hash) pairs of its files.
+A dataset's **name** enters checkpoint and record paths, so it is always valid
+(:func:`benchmark.paths.check_name`): the name a builder is given, or one derived from the
+folder's name (:func:`dataset_name`); a manifest with an invalid name is read under the name
+derived from it.
 
-It leaves out the manifest's ``name`` (:data:`UNFINGERPRINTED_FIELDS`): a builder derives
-it from the folder's name unless told one, and a label is no part of the data; records
-and checkpoints keep the name beside the fingerprint. It leaves out the byte hashes and
-sizes (a Parquet writer's version and compression change them, not the values) and holds
-no time. A manifest of another format version is refused with one sentence that says to
-rebuild (:func:`old_format_message`); the default dataset rebuilds itself
-(:mod:`benchmark.data.catalog`).
-
-A dataset's **name** is part of checkpoint and record paths, so it is always a valid name
-(:func:`benchmark.paths.check_name`). A builder names a dataset by :func:`dataset_name`: the
-name it is given (``--name``), checked before any work, or else one derived from the
-folder's name (``my set`` -> ``my-set``, :func:`benchmark.paths.derive_name`). The writer
-refuses any other name, and a manifest whose name is not valid (hand-edited, or written by
-a pedbench without this rule) is read under the name derived from it the same way, so such a
-dataset opens, trains and records without a rebuild.
-
-Writing goes to a hidden sibling folder that is renamed into place only when complete, so a
-failed or interrupted write never leaves a half-written dataset under the final name. The
-swap is journaled, so a kill between its two renames is finished by the next open or build,
-and a dataset folder holding files pedbench did not write is never replaced
-(:mod:`benchmark.replacing`).
-
-Reading trusts nothing it has not checked: the manifest's fields (types and ranges), each
-file's size on opening, and each file's SHA-256 before it is first read, so no run scores
-bytes that differ from the manifest (and so from the fingerprint its record carries); then
-each array's dtype and shape against the manifest's counts and lengths, and its values
-(finite positions and views, row indices in range).
+Writing goes to a hidden sibling folder, renamed into place when complete through a
+journaled swap (:mod:`benchmark.replacing`), so no failure leaves a half-written dataset and
+a folder holding files pedbench did not write is never replaced. Reading checks the
+manifest's fields, each file's size on opening and its SHA-256 before its first read, then
+each array's dtype and shape against the manifest and its values (finite positions and
+views, row indices in range).
 """
 
 from __future__ import annotations

@@ -1,40 +1,22 @@
-"""The annotation leak, measured: how long before a pedestrian truly sets off does its
-annotated trajectory already show it moving.
+"""The annotation leak, measured: how long before a pedestrian truly sets off its annotated
+trajectory already shows it moving (DESIGN §10; the definitions and why in
+``docs/experiments.md``, "The leak, measured").
 
-For every motion initiation of a test-split pedestrian of a synthetic world (DESIGN §10):
+For every motion initiation of a test-split pedestrian of a synthetic world:
 
-* the *standstill position* is the pedestrian's true centre at the onset; the true track is
-  exactly still from the moment it came to rest (*rest start*: its last departure from that
-  position before the onset, or the start of the scene) to the onset;
-* a trajectory sampled at times τ_j has *moved* at τ_j when it lies at least
-  :data:`MOVED_M` (0.05 m) from the standstill position;
-* it *left the standstill* at the first moved sample after its last still sample in
-  (rest start, onset]; if no sample in (rest start, onset] is still, at its first sample
-  after the rest start (it never stood still);
-* the *lead* is onset − that time, and the *leak* is the lead where positive, 0 otherwise
-  (a trajectory that shows the start only after the onset leaks nothing).
+* the *standstill position* is the true centre at the onset, where the true track has been
+  exactly still since the *rest start* (its last departure from there, or the scene start);
+* a trajectory has *moved* at a sample that lies at least :data:`MOVED_M` from it, and *left
+  the standstill* at the first moved sample after its last still sample in (rest start,
+  onset], or at its first sample after the rest start if none is still;
+* the *lead* is onset − that time; the *leak* is the lead where positive, else 0.
 
-The trajectories measured are the annotations **without their position noise**: smoothed
-exactly as the annotator did, sampled at the same keyframes, from the generator's own
-motion. With the default noise (σ = 0.03 m per keyframe and axis) a single keyframe of a
-pedestrian standing still lies outside the 0.05 m circle with probability
-exp(−0.05² / (2σ²)) ≈ 25 %, so a threshold on the noisy positions would measure the noise,
-not the leak. Two trajectories per initiation:
-
-* ``keyframes``: the 2 Hz annotations. This is also what the causal builder
-  (``--anchor keyframe``) shows a model: every t0 is a keyframe and no history position is
-  interpolated from a later one, so the latest position a model has seen at t0 is t0's
-  annotation;
-* ``grid``: the 10 Hz grid of ``--anchor all``, from the first annotation in 0.1 s steps,
-  interpolated linearly between keyframes as the builder does (DESIGN §5.2), so a position
-  between two keyframes already carries part of the later one's movement.
-
-With no smoothing the keyframe leak is exactly 0 (the annotation of a still pedestrian is its
-standstill position); smoothing over a centred window of w seconds lets every trajectory
-move up to w / 2 before the onset, and interpolation adds up to one keyframe period.
-
-Initiations whose pedestrian is not annotated from before the onset until
-:data:`FOLLOW_S` after it are left out (the count is reported).
+The trajectories are the annotations without their position noise (the noise alone would
+cross :data:`MOVED_M`), two per initiation: ``keyframes``, the 2 Hz annotations, which the
+causal builder (``--anchor keyframe``) shows a model; and ``grid``, the 10 Hz grid of
+``--anchor all``, interpolated between keyframes as the builder does
+(:data:`TRAJECTORY_OF_ANCHOR`). Initiations whose pedestrian is not annotated from before the
+onset until :data:`FOLLOW_S` after it are left out and counted.
 """
 
 from __future__ import annotations

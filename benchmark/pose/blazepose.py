@@ -1,60 +1,30 @@
 """BlazePose (MediaPipe Pose, "full" landmark model) as an offline pose backend (DESIGN §7).
 
-Install (the optional extra, then the model file; nothing is downloaded at run time)::
+Install: ``pip install 'pedbench[pose]'`` (the ``ai-edge-litert`` interpreter), then
+``pip install --no-deps mediapipe==0.10.14`` for its bundled ``pose_landmark_full.tflite``;
+nothing is downloaded at run time. Why mediapipe cannot be part of the extra is in
+``docs/datasets.md`` (Pose keypoints).
 
-    pip install 'pedbench[pose]'                  # ai-edge-litert, the TFLite interpreter
-    pip install --no-deps mediapipe==0.10.14      # only for its bundled pose_landmark_full.tflite
+This module never imports mediapipe: it finds the model file through the installed
+distribution's metadata and runs only the landmark stage, directly on the crop, with the
+``ai-edge-litert`` interpreter (XNNPACK on the CPU). mediapipe's person detector is not
+needed, since the crop already centres the person.
 
-mediapipe cannot be part of the extra: its wheel declares ``opencv-contrib-python`` (which
-writes the same ``cv2`` files as pedbench's ``opencv-python-headless``, so installing or later
-removing either breaks ``cv2``), ``jax``/``jaxlib`` and ``sounddevice``, and the versions
-after 0.10.14 that still bundle the models (0.10.15-0.10.21) need numpy < 2 while 0.10.30+
-bundle none. With ``--no-deps`` only its files arrive; ``pip check`` then lists mediapipe's
-undeclared requirements, which is expected and harmless here.
-
-Runtime path. This module never imports mediapipe: it finds the model file through the
-installed distribution's metadata (:func:`importlib.metadata.distribution`) and runs it with
-the ``ai-edge-litert`` interpreter (XNNPACK on the CPU). mediapipe's own API would need its
-Python dependencies (protobuf < 5, absl, attrs, matplotlib) and would run its person
-detector first, which costs 40-50 ms a frame and misses people as small as ours; pedbench
-already knows where the person is, so only the landmark stage is run, directly on the crop.
-
-Input. A pedbench crop is the square of side 2 x the larger side of the person's 2D box,
-centred on the box (``benchmark/data/nuscenes/crops.py``), so the person fills about its
-middle half. The landmark model was trained on a region of interest 1.25 x the detector's
-body circle, centred on the hips, the body filling about 80 % of it. Each crop's centred
-square of side ``CENTRE`` x its side (:data:`CENTRE` = 0.575: 1.15 x the box's larger side)
-is resized bilinearly to the model's 256 x 256 RGB input, float in [0, 1] (mediapipe's
-``ImageToTensorCalculator`` range for this model), and the landmarks are mapped back to the
-whole crop's [0, 1] coordinates. The fraction was chosen on seven people of the shared test
-photographs (the six of ``tests/benchmark/test_pose_blazepose.py`` and a skier half hidden
-behind two others, ``000000541055.jpg`` box 272, 78, 332, 287), each with its box picked by
-hand plus 12 jittered boxes (centre +/-8 %, scale 0.9-1.4): 91 crops of 96 px, against the
-model's own output on full-resolution 256 x 256 cuts of the photographs (stable to 0.01-0.02
-of the box over three framings). Mean keypoint error, as a fraction of the box's larger
-side: whole crop 0.139, 0.75 -> 0.073, 0.65 -> 0.041, 0.6 -> 0.036, 0.575 -> 0.029, 0.55 ->
-0.030, 0.5 -> 0.033 (the body then touches the input's edges). The pose-presence flag failed
-on 14/91 whole crops and on 3-6/91 centre squares of 0.5-0.65, all of them of the
-half-hidden skier.
-
-Outputs used: ``Identity`` (1, 195) = 39 landmarks x (x, y, z, visibility, presence), x and
-y in input pixels, visibility and presence as logits; ``Identity_1`` (1, 1) the pose-presence
-score in [0, 1]; ``Identity_3`` (1, 64, 64, 39) landmark heatmap logits. As in mediapipe's
-``tensors_to_pose_landmarks_and_segmentation`` graph, x and y are refined from the heatmap
-(sigmoid-weighted mean in a 7 x 7 window around the landmark, used when the window's largest
-weight is at least 0.5; mean error 0.032 -> 0.029 above). BlazePose-33 is mapped to COCO-17 by
+Input: each crop's centred square of side :data:`CENTRE` x its side (1.15 x the box's
+larger side, as the crop's side is twice that) is resized bilinearly to the model's
+256 x 256 RGB input in [0, 1], and the landmarks are mapped back to the whole crop's [0, 1]
+coordinates. Outputs used: ``Identity`` (1, 195), 39 landmarks x (x, y, z, visibility,
+presence) with x, y in input pixels and logits for the rest; ``Identity_1`` (1, 1), the
+pose-presence score; ``Identity_3`` (1, 64, 64, 39), heatmap logits, from which x and y are
+refined as mediapipe does (sigmoid-weighted mean in a 7 x 7 window, used when its largest
+weight is at least :data:`HEATMAP_MIN_CONFIDENCE`). BlazePose-33 is mapped to COCO-17 by
 :data:`COCO_FROM_BLAZEPOSE`.
 
-Scores. A row is a person when the pose-presence score is at least :data:`PRESENCE_THRESHOLD`
-= 0.5 (mediapipe's ``ThresholdingCalculator``); then each keypoint's score is the presence
-score x sigmoid(visibility) (visibility: the model's estimate that the landmark is in view and
-not occluded). Rows below the threshold, and rows with any non-finite model output, are all
-zeros. A keypoint placed outside the crop is clipped to its border with score 0.
-
-Speed: ``perf/bench_pose.py``, figures in ``perf/RESULTS.md``. The model's fixed 256 x 256
-input dominates, so the crop size barely matters. Crops run through the interpreter in
-batches of up to :data:`BATCH`; results do not depend on the batch split or
-the thread count (checked bit-for-bit in the tests), so they are deterministic.
+Scores: a row is a person when the presence score is at least :data:`PRESENCE_THRESHOLD`;
+then each keypoint's score is presence x sigmoid(visibility). Other rows, and rows with a
+non-finite model output, are zeros; a keypoint outside the crop is clipped to its border
+with score 0. Crops run in batches of up to :data:`BATCH`; the output depends neither on the
+batch split nor on the thread count (tested bit for bit).
 """
 
 from __future__ import annotations
@@ -71,7 +41,11 @@ from benchmark.pose import PoseError
 
 MODEL_FILE = "mediapipe/modules/pose_landmark/pose_landmark_full.tflite"
 INPUT_SIZE = 256
+#: Side of the square given to the model, as a fraction of the crop's side: the landmark
+#: model expects the body to fill about 80 % of its input, and of the fractions tried this
+#: one has the lowest keypoint error (docs/datasets.md, Pose keypoints).
 CENTRE = 0.575
+#: mediapipe's ThresholdingCalculator on the pose-presence score.
 PRESENCE_THRESHOLD = 0.5
 BATCH = 8
 HEATMAP_KERNEL = 7
