@@ -25,12 +25,14 @@ from benchmark.data.sets import INITIATION, MOTION_CHANGES
 from benchmark.experiments.leak_measure import TRAJECTORY_OF_ANCHOR
 from benchmark.experiments.leak_plan import BASELINE, LeakPlan, Variant
 from benchmark.fileio import write_json_atomic, write_text_atomic
+from benchmark.metrics import METRICS
 from benchmark.results import horizon_key
 
 SETS = (INITIATION, MOTION_CHANGES)
 METRIC_NAMES = ("predRMS", "NLL")
-#: Digits of a difference: millimetres for predRMS (the README's intervals), 0.01 nat for NLL.
-DIFFERENCE_DECIMALS = {"predRMS": 3, "NLL": 2}
+#: Digits of a difference: the table's for NLL (0.01 nat), one more for predRMS (millimetres,
+#: the digits of the run report's intervals).
+DIFFERENCE_DECIMALS = {"predRMS": METRICS["predRMS"].decimals + 1, "NLL": METRICS["NLL"].decimals}
 MARKDOWN, LATEX, FIGURE, JSON = "LEAK.md", "leak.tex", "leak.png", "answer.json"
 
 
