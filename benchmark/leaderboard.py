@@ -27,7 +27,7 @@ from benchmark.compare import RunGroup, group_value
 from benchmark.data.eth_ucy.folds import DATASET_PREFIX as ETH_UCY_PREFIX
 from benchmark.data.eth_ucy.folds import FUTURE_STEPS, HISTORY_STEPS, RATE_HZ
 from benchmark.data.eth_ucy.folds import SCENES as ETH_UCY_SCENES
-from benchmark.data.sets import ordered_sets, set_title
+from benchmark.data.sets import FULL, ordered_sets, set_title
 from benchmark.errors import ResultError
 from benchmark.metrics import (
     CALIBRATION_BINS,
@@ -404,8 +404,8 @@ def eth_ucy_table(groups: Mapping[str, Sequence[RunGroup]]) -> EthUcyTable | Non
             for scene in scenes:
                 group = members.get(scene)
                 cells.append((None, None) if group is None else
-                             (group_value(group, "full", ade, horizon),
-                              group_value(group, "full", fde, horizon)))
+                             (group_value(group, FULL, ade, horizon),
+                              group_value(group, FULL, fde, horizon)))
             complete = [c for c in cells if c[0] is not None and c[1] is not None]
             average = ((sum(c[0] for c in complete) / len(complete),
                         sum(c[1] for c in complete) / len(complete))

@@ -70,7 +70,7 @@ import pandas as pd
 from benchmark import locking, paths, replacing
 from benchmark.data import verified
 from benchmark.data.content import file_hashes
-from benchmark.data.sets import EVALUATION_SETS, MOTION_CHANGES, ordered_sets
+from benchmark.data.sets import EVALUATION_SETS, FULL, MOTION_CHANGES, ordered_sets
 from benchmark.data.subsets import motion_changes_set
 from benchmark.errors import DatasetError
 from benchmark.fileio import sha256_file, write_json_atomic
@@ -939,7 +939,7 @@ class Dataset:
 
     def evaluation_rows(self, name: str) -> NDArrayI64 | None:
         """Rows of the test split in evaluation set ``name`` (None: all of them)."""
-        if name == "full":
+        if name == FULL:
             return None
         if name not in self.evaluation_sets:
             raise DatasetError(
