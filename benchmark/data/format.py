@@ -21,47 +21,27 @@ A dataset is a folder::
     skipped_images.csv            optional: file, reason of each source image the build
                                   skipped (written only when one was)
 
-The manifest lists every file twice over: ``sha256`` and ``bytes`` are about the bytes on
-disk (what loading and ``pedbench verify`` check), ``content_sha256`` is about what the file
-holds (:mod:`benchmark.data.content`): an array's canonical dtype, shape and little-endian
-C-order values, a table's column names, types and values, a JSON or CSV file's bytes.
+The manifest lists every file with ``sha256`` and ``bytes`` (the bytes on disk, which loading
+and ``pedbench verify`` check) and ``content_sha256`` (what the file holds,
+:mod:`benchmark.data.content`).
 
-The **fingerprint** is a function of content only (DESIGN §5.3), so the same data built on
-any machine, by any supported numpy/pandas/pyarrow, into any folder, has one fingerprint:
-the SHA-256 of the canonical JSON (sorted keys, no spaces) of
+The **fingerprint** (:func:`fingerprint_of`, DESIGN §5.3) is the SHA-256 of the canonical
+JSON of every manifest field that describes the data (all but
+:data:`UNFINGERPRINTED_FIELDS`) and the sorted (relative path, content hash) pairs, so the
+same data has one fingerprint on any machine, with any supported numpy/pandas/pyarrow, in any
+folder. Another format version is refused with one sentence (:func:`old_format_message`).
 
-- every manifest field that describes the data: format and version, source, builder
-  options, rate, history and future lengths, horizons, crop size, keypoints, evaluation-set
-  definitions and counts (anything a builder adds enters too), and
-- the sorted (relative path, content hash) pairs of its files.
+A dataset's **name** enters checkpoint and record paths, so it is always valid
+(:func:`benchmark.paths.check_name`): the name a builder is given, or one derived from the
+folder's name (:func:`dataset_name`); a manifest with an invalid name is read under the name
+derived from it.
 
-It leaves out the manifest's ``name`` (:data:`UNFINGERPRINTED_FIELDS`): a builder derives
-it from the folder's name unless told one, and a label is no part of the data; records
-and checkpoints keep the name beside the fingerprint. It leaves out the byte hashes and
-sizes (a Parquet writer's version and compression change them, not the values) and holds
-no time. A manifest of another format version is refused with one sentence that says to
-rebuild (:func:`old_format_message`); the default dataset rebuilds itself
-(:mod:`benchmark.data.catalog`).
-
-A dataset's **name** is part of checkpoint and record paths, so it is always a valid name
-(:func:`benchmark.paths.check_name`). A builder names a dataset by :func:`dataset_name`: the
-name it is given (``--name``), checked before any work, or else one derived from the
-folder's name (``my set`` -> ``my-set``, :func:`benchmark.paths.derive_name`). The writer
-refuses any other name, and a manifest whose name is not valid (hand-edited, or written by
-a pedbench without this rule) is read under the name derived from it the same way, so such a
-dataset opens, trains and records without a rebuild.
-
-Writing goes to a hidden sibling folder that is renamed into place only when complete, so a
-failed or interrupted write never leaves a half-written dataset under the final name. The
-swap is journaled, so a kill between its two renames is finished by the next open or build,
-and a dataset folder holding files pedbench did not write is never replaced
-(:mod:`benchmark.replacing`).
-
-Reading trusts nothing it has not checked: the manifest's fields (types and ranges), each
-file's size on opening, and each file's SHA-256 before it is first read, so no run scores
-bytes that differ from the manifest (and so from the fingerprint its record carries); then
-each array's dtype and shape against the manifest's counts and lengths, and its values
-(finite positions and views, row indices in range).
+Writing goes to a hidden sibling folder, renamed into place when complete through a
+journaled swap (:mod:`benchmark.replacing`), so no failure leaves a half-written dataset and
+a folder holding files pedbench did not write is never replaced. Reading checks the
+manifest's fields, each file's size on opening and its SHA-256 before its first read, then
+each array's dtype and shape against the manifest and its values (finite positions and
+views, row indices in range).
 """
 
 from __future__ import annotations
@@ -90,15 +70,12 @@ import pandas as pd
 from benchmark import locking, paths, replacing
 from benchmark.data import verified
 from benchmark.data.content import file_hashes
-from benchmark.data.subsets import (
-    MOTION_CHANGE_SEED,
-    MOTION_CHANGE_THRESHOLD_M,
-    motion_changes,
-)
+from benchmark.data.sets import EVALUATION_SETS, FULL, MOTION_CHANGES, ordered_sets
+from benchmark.data.subsets import motion_changes_set
 from benchmark.errors import DatasetError
 from benchmark.fileio import sha256_file, write_json_atomic
+from benchmark.pose import NUM_KEYPOINTS
 from benchmark.protocol import History, NDArrayF64, NDArrayI64
-from benchmark.results import EVALUATION_SETS
 
 FORMAT_NAME = "pedbench-dataset"
 FORMAT_VERSION = 2
@@ -113,7 +90,6 @@ SKIPPED_IMAGES = "skipped_images.csv"
 SKIPPED_COLUMNS = ("file", "reason")
 TABLES = ("tracks", "frames")
 SPLITS = ("train", "val", "test")
-NUM_KEYPOINTS = 17
 #: The name of a dataset whose folder name gives no letter or digit to derive one from.
 FALLBACK_NAME = "dataset"
 _SPLIT_ARRAYS = {
@@ -448,20 +424,11 @@ class DatasetWriter:
                 np.save(folder / f"{field}.npy", np.ascontiguousarray(getattr(arrays, field)))
             all_counts[split] = int(len(arrays.instance_id))
         test = self._splits["test"]
-        subset, n_changes = motion_changes(
-            test.history, test.future, timestamps, future_timestamps,
-            threshold_m=MOTION_CHANGE_THRESHOLD_M, seed=MOTION_CHANGE_SEED,
-        )
-        np.save(self.tmp_dir / "splits" / "test" / "motion_changes.npy", subset)
-        all_counts["motion_changes"] = int(len(subset))
-        declared = {
-            "motion_changes": {
-                "split": "test",
-                "cv_ade_threshold_m": MOTION_CHANGE_THRESHOLD_M,
-                "seed": MOTION_CHANGE_SEED,
-                "changes": n_changes,
-            }
-        }
+        subset, definition = motion_changes_set(test.history, test.future, timestamps,
+                                                future_timestamps)
+        np.save(self.tmp_dir / "splits" / "test" / f"{MOTION_CHANGES}.npy", subset)
+        all_counts[MOTION_CHANGES] = int(len(subset))
+        declared = {MOTION_CHANGES: {"split": "test", **definition}}
         for set_name, (rows, definition) in sorted((subsets or {}).items()):
             self._write_subset(set_name, rows, len(test.instance_id))
             declared[set_name] = {"split": "test", **dict(definition)}
@@ -846,9 +813,7 @@ class Dataset:
     def evaluation_sets(self) -> tuple[str, ...]:
         """Every evaluation set of the dataset in table order: ``full``, ``motion_changes``,
         then those the manifest's ``subsets`` adds, by name."""
-        declared = self.manifest.get("subsets") or {}
-        extra = sorted(name for name in declared if name not in EVALUATION_SETS)
-        return (*EVALUATION_SETS, *extra)
+        return ordered_sets((*EVALUATION_SETS, *(self.manifest.get("subsets") or {})))
 
     @cached_property
     def _expected_arrays(self) -> dict[str, tuple[tuple[int | None, ...], np.dtype, str]]:
@@ -974,7 +939,7 @@ class Dataset:
 
     def evaluation_rows(self, name: str) -> NDArrayI64 | None:
         """Rows of the test split in evaluation set ``name`` (None: all of them)."""
-        if name == "full":
+        if name == FULL:
             return None
         if name not in self.evaluation_sets:
             raise DatasetError(
@@ -1187,7 +1152,7 @@ def _manifest_problem(m: Mapping[str, Any]) -> str | None:
         ("crop_size", lambda v: v is None or whole(1)(v), "null or a whole number of pixels"),
         ("keypoints", lambda v: v is None or isinstance(v, dict), "null or an object"),
         ("counts", lambda v: isinstance(v, dict) and all(s in v for s in SPLITS) and all(
-            whole(0)(v[k]) for k in (*SPLITS, "motion_changes", "crops", *(m.get("subsets") or
+            whole(0)(v[k]) for k in (*SPLITS, MOTION_CHANGES, "crops", *(m.get("subsets") or
                                                                            ())) if k in v),
          "an object with whole numbers >= 0 for " + ", ".join(SPLITS)
          + " and each evaluation set"),

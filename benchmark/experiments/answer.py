@@ -6,7 +6,7 @@ the variant's stored per-instance values (two-level paired bootstrap over the se
 pedestrians, 2000 resamples, 95 % interval), on ``initiation`` and ``motion_changes``, for
 predRMS and NLL at each horizon; negative = P better. Rows: evaluation set, anchor,
 smoothing level; beside them the leak the variant's anchor shows a model (median and 90th
-percentile, seconds; :mod:`benchmark.experiments.leakage`).
+percentile, seconds; :mod:`benchmark.experiments.leak_measure`).
 
 With several training seeds, a cell is the mean of the seeds' differences, the interval
 over seeds and pedestrians, and the range (min…max) of the seeds' differences.
@@ -21,15 +21,18 @@ from pathlib import Path
 from typing import Any
 
 from benchmark import compare
-from benchmark.experiments.leakage import TRAJECTORY_OF_ANCHOR
-from benchmark.experiments.plan import BASELINE, LeakPlan, Variant
+from benchmark.data.sets import INITIATION, MOTION_CHANGES
+from benchmark.experiments.leak_measure import TRAJECTORY_OF_ANCHOR
+from benchmark.experiments.leak_plan import BASELINE, LeakPlan, Variant
 from benchmark.fileio import write_json_atomic, write_text_atomic
+from benchmark.metrics import METRICS
 from benchmark.results import horizon_key
 
-SETS = ("initiation", "motion_changes")
+SETS = (INITIATION, MOTION_CHANGES)
 METRIC_NAMES = ("predRMS", "NLL")
-#: Digits of a difference: millimetres for predRMS (the README's intervals), 0.01 nat for NLL.
-DIFFERENCE_DECIMALS = {"predRMS": 3, "NLL": 2}
+#: Digits of a difference: the table's for NLL (0.01 nat), one more for predRMS (millimetres,
+#: the digits of the run report's intervals).
+DIFFERENCE_DECIMALS = {"predRMS": METRICS["predRMS"].decimals + 1, "NLL": METRICS["NLL"].decimals}
 MARKDOWN, LATEX, FIGURE, JSON = "LEAK.md", "leak.tex", "leak.png", "answer.json"
 
 
