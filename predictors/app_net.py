@@ -22,7 +22,7 @@ not clear of zero.
 
 Then temporal convolutions across the frames (with the viewing geometry by default),
 concatenation with DiPA's trajectory encoding, DiPA's decoder and DiPA's loss: see
-:mod:`predictors.appearance`.
+:mod:`predictors.models.appearance`.
 
 Training has up to four stages, in one ``fit``, each resumable from its own subfolder:
 
@@ -48,7 +48,8 @@ Training has up to four stages, in one ``fit``, each resumable from its own subf
    ``pedbench run --predictor dipa`` trains, and ``app_net − dipa`` measures the appearance
    branch rather than the spread between two DiPA trainings), then copied into the network
    with the decoder's weights on the appearance features at zero, so the network starts as
-   that DiPA (:func:`predictors.appearance.warm_start`). Measured without it on the default world:
+   that DiPA (:func:`predictors.models.appearance.warm_start`). Measured without it on the
+   default world:
    the appearance branch overfits the few hundred training pedestrians (train loss falling
    while val loss rises from epoch ~25: clothing and build identify the few hundred
    training pedestrians) before the trajectory part has converged, and early stopping
@@ -96,7 +97,7 @@ fine-tunes the one CNN with all heads at once, on the mean of the heads' losses
 (:class:`HeadsObjective`), validating their merge. Every head starts from the same DiPA,
 whose weights stay frozen but for the decoder's on the appearance features, so mode k of
 one head is mode k of another: the forecast merges the heads' mixtures mode by mode into
-one mixture of ``modes`` modes (:func:`predictors.layers.merge_mixtures`), and the
+one mixture of ``modes`` modes (:func:`predictors.models.layers.merge_mixtures`), and the
 mean mode's gain is fitted once on it. Stage 3's seed moves the cue-window NLL by up to 0.2
 nats (studies/app_net_heads); the merge averages that out. Four heads were
 chosen on val over one (studies/app_net_heads) on the condition that one
@@ -135,7 +136,9 @@ from torch.nn import functional
 
 from benchmark.protocol import History, NDArrayI64, TrainingSplit
 from predictors.app_pose import agent_future, resume_key
-from predictors.appearance import (
+from predictors.dipa import NAME as DIPA
+from predictors.dipa import AgentFrames, ConfigError, DiPA, MixtureObjective
+from predictors.models.appearance import (
     AppearanceNetwork,
     AppearanceOptions,
     AppearancePredictor,
@@ -143,18 +146,16 @@ from predictors.appearance import (
     view_features,
     warm_start,
 )
-from predictors.checkpoints import TimeGrid
-from predictors.dipa import NAME as DIPA
-from predictors.dipa import AgentFrames, ConfigError, DiPA, MixtureObjective
-from predictors.layers import MixtureOutput, merge_mixtures
-from predictors.mobilenet import (
+from predictors.models.layers import MixtureOutput, merge_mixtures
+from predictors.models.mobilenet import (
     FEATURES,
     IMAGENET_MEAN,
     IMAGENET_STD,
     MobileNetV3Small,
     load_torchvision_weights,
 )
-from predictors.training import (
+from predictors.models.modelfile import TimeGrid
+from predictors.models.training import (
     TensorBatches,
     TrainingError,
     TrainingSummary,
@@ -326,7 +327,7 @@ def _chunked(encode: Callable[[Tensor], Tensor], crops: Tensor, training: bool) 
 
 class MergedHeads(nn.Module):
     """Several appearance networks (heads) on one CNN, their mixtures merged mode by mode
-    (:func:`predictors.layers.merge_mixtures`).
+    (:func:`predictors.models.layers.merge_mixtures`).
 
     Head 0 owns the CNN and the pose head; every other head borrows them (they are plain
     attributes of its crop encoder, not registered modules), so the weights are saved,
@@ -713,7 +714,7 @@ class AppNet(AppearancePredictor):
         data, loaded from its finished ``checkpoint`` (the harness's, see :attr:`requires`)
         or, without one, fitted here (one thread, as ``dipa`` trains by default); either way
         the network starts from the very DiPA that ``pedbench run --predictor dipa`` gives,
-        copied in by :func:`predictors.appearance.warm_start`."""
+        copied in by :func:`predictors.models.appearance.warm_start`."""
         dipa = DiPA(device=str(self.device), **asdict(self.settings))
         if checkpoint is None:
             dipa.fit(train, val, seed=seed, progress=progress, workdir=workdir)

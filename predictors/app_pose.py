@@ -4,9 +4,9 @@ Per history frame the dataset's 17 COCO keypoints (from its pose backend: the sy
 world's ``oracle`` or a real estimator) become 51 channels: x − 0.5 and y − 0.5 in crop
 coordinates (zero where the score is zero, so an undetected joint carries no position) and
 the score. With the viewing geometry (``views=true``, default) four more channels follow
-(:func:`predictors.appearance.view_features`). Temporal convolutions across the frames,
+(:func:`predictors.models.appearance.view_features`). Temporal convolutions across the frames,
 concatenation with DiPA's trajectory encoding and DiPA's decoder and loss: see
-:mod:`predictors.appearance`.
+:mod:`predictors.models.appearance`.
 
 The whole split's features are small (N × H × 55 floats), so they are built once per fit
 and kept in memory like DiPA's motion features.
@@ -22,15 +22,15 @@ import torch
 from torch import Tensor
 
 from benchmark.protocol import History, NDArrayF32, TrainingSplit
-from predictors.appearance import (
+from predictors.dipa import AgentFrames
+from predictors.models.appearance import (
     AppearanceNetwork,
     AppearancePredictor,
     require_input,
     split_digest,
 )
-from predictors.checkpoints import TimeGrid
-from predictors.dipa import AgentFrames
-from predictors.training import TensorBatches, seeded, train_model
+from predictors.models.modelfile import TimeGrid
+from predictors.models.training import TensorBatches, seeded, train_model
 
 NAME = "app_pose"
 #: Keypoint channels per frame: x, y and score of 17 joints.
@@ -63,7 +63,7 @@ class AppPose(AppearancePredictor):
             default world took 5.4–5.7 s against 6.4–8.2 s on one,
             ``perf/bench_epoch_threads.py``; pass 1 when another job shares the machine).
         **options: fields of :class:`predictors.dipa.DiPAConfig` (defaults changed as in
-            :data:`APP_POSE_DEFAULTS`) and :class:`predictors.appearance.AppearanceOptions`
+            :data:`APP_POSE_DEFAULTS`) and :class:`predictors.models.appearance.AppearanceOptions`
             (e.g. ``views=false``).
     """
 
@@ -115,7 +115,7 @@ class AppPose(AppearancePredictor):
 
 def agent_future(future: np.ndarray, agent: AgentFrames) -> np.ndarray:
     """(B, T, 2) world futures in each instance's agent frame."""
-    from predictors import frames
+    from predictors.models import frames
 
     return frames.to_agent(np.asarray(future, dtype=np.float64), agent.origin, agent.rotation)
 

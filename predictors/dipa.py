@@ -1,9 +1,9 @@
 """``dipa``: a DiPA-style multimodal trajectory predictor (DESIGN §7; Knittel et al.).
 
-Pipeline per instance: world history -> agent frame (:mod:`predictors.frames`: origin at
+Pipeline per instance: world history -> agent frame (:mod:`predictors.models.frames`: origin at
 the t0 position, +x along a robust heading) -> per-step (x, y, vx, vy) -> temporal
-convolutions (:class:`predictors.layers.TrajectoryEncoder`) -> MLP decoder
-(:class:`predictors.layers.MixtureDecoder`) to K modes × T steps of means and covariances
+convolutions (:class:`predictors.models.layers.TrajectoryEncoder`) -> MLP decoder
+(:class:`predictors.models.layers.MixtureDecoder`) to K modes × T steps of means and covariances
 plus mode weights -> back to the world frame (means rotated and translated, covariances
 R Σ Rᵀ).
 
@@ -15,7 +15,7 @@ Mode 0 is the *mean mode*: it regresses the conditional mean of the future and, 
 future is uncertain, carries the top weight, so the most probable mode is the forecast with
 the smallest expected squared error (what predRMS and expRMS score); the other four modes
 specialise through winner-takes-all on the futures it does not cover (what minADE/minFDE
-score). The loss, per batch (terms and the reasoning in :mod:`predictors.losses`)::
+score). The loss, per batch (terms and the reasoning in :mod:`predictors.models.losses`)::
 
     1 · WTA ADE (free modes) + 0.5 · CE(closest mode) + w_nll(e) · NLL
       + 1 · RMS error of the mean mode + 5 · RMS error expected under the weights
@@ -24,14 +24,14 @@ where the last term trains the weights only and w_nll ramps from 0.1 to 1.0 over
 10 epochs. Adam at 2e-3 with a cosine decay to 5 % over 60 epochs, early
 stopping after 20 epochs without a better validation loss. After training, the gain of the
 mean mode's correction to constant velocity is fitted on the val split and applied to mode 0
-(:mod:`predictors.calibration`; ``calibrate_mean_mode=false`` keeps the network's forecast).
+(:mod:`predictors.models.mean_gain`; ``calibrate_mean_mode=false`` keeps the network's forecast).
 
 The original DiPA's layer sizes and loss weights are not published in the reference; the
 defaults in :class:`DiPAConfig` are this benchmark's own, sized to train on the default
 dataset and on each ETH/UCY fold on one CPU thread and to forecast whole test splits in
 batches (the mode weights' accuracy is in ``studies/dipa_modes``). The loss and its
-schedule are in :mod:`predictors.losses`; the optimisation loop is
-:mod:`predictors.training`.
+schedule are in :mod:`predictors.models.losses`; the optimisation loop is
+:mod:`predictors.models.training`.
 """
 
 from __future__ import annotations
@@ -47,17 +47,17 @@ import torch
 from torch import Tensor, nn
 
 from benchmark.protocol import Forecast, History, NDArrayF64, PredictorError, TrainingSplit
-from predictors import frames
-from predictors.calibration import with_gain
-from predictors.checkpoints import CheckpointedModel, TimeGrid
-from predictors.layers import (
+from predictors.models import frames
+from predictors.models.layers import (
     MixtureDecoder,
     MixtureOutput,
     TrajectoryEncoder,
     covariances_from_tril,
 )
-from predictors.losses import LossSchedule, mixture_loss_terms, mixture_nll, mode_ade
-from predictors.training import (
+from predictors.models.losses import LossSchedule, mixture_loss_terms, mixture_nll, mode_ade
+from predictors.models.mean_gain import with_gain
+from predictors.models.modelfile import CheckpointedModel, TimeGrid
+from predictors.models.training import (
     TensorBatches,
     TrainingError,
     TrainOptions,
@@ -84,13 +84,13 @@ class DiPAConfig:
     the H history steps, flattened into ``features`` values; decoder MLP with two hidden
     layers of ``hidden`` units; ``modes`` mixture components; σ_floor = ``sigma_floor_m``.
     Frame: heading blend between ``heading_speed_low_mps`` and ``heading_speed_high_mps``.
-    Loss: see :class:`predictors.losses.LossSchedule` (the ``*_weight`` and ``nll_*``
+    Loss: see :class:`predictors.models.losses.LossSchedule` (the ``*_weight`` and ``nll_*``
     fields; ``mean_weight`` for the mean mode's RMS error, ``expected_weight`` for the RMS
     error expected under the mode weights; both 0 give the loss without a mean mode, in
     which winner-takes-all regresses every mode).
-    Optimisation: see :class:`predictors.training.TrainOptions`.
+    Optimisation: see :class:`predictors.models.training.TrainOptions`.
     ``calibrate_mean_mode``: after training, fit the gain of the mean mode's correction to
-    constant velocity on the val split (:mod:`predictors.calibration`); false keeps gain 1.
+    constant velocity on the val split (:mod:`predictors.models.mean_gain`); false keeps gain 1.
     """
 
     modes: int = 5
@@ -253,7 +253,7 @@ class AgentFrames:
 
 class MixtureObjective:
     """WTA + mode cross-entropy + mixture NLL + mean-mode and expected-weight RMS errors
-    (:func:`predictors.losses.mixture_loss_terms`), weighted by a :class:`LossSchedule`.
+    (:func:`predictors.models.losses.mixture_loss_terms`), weighted by a :class:`LossSchedule`.
 
     Batches are tuples ``(*network inputs, target)``, target (B, T, 2) in the agent frame.
     Validation reports ``loss`` (the terms at the schedule's final weights, so epochs
@@ -347,7 +347,7 @@ class DiPA(CheckpointedModel):
                 progress=progress, desc=f"train {self.name}",
             )
         self.network, self.grid = network.eval(), grid
-        #: How the last :meth:`fit` went (a :class:`predictors.training.TrainingSummary`).
+        #: How the last :meth:`fit` went (a :class:`predictors.models.training.TrainingSummary`).
         self.summary = summary
         self.training = {"seed": seed, "epochs_run": summary.epochs_run,
                          "best_epoch": summary.best_epoch + 1,

@@ -17,10 +17,10 @@ from benchmark.data.format import Dataset, DatasetWriter, SplitArrays, open_data
 from predictors import app_net as app_net_module
 from predictors.app_net import AppNet, GroupedCropBatches, distinct_crops
 from predictors.app_pose import AppPose, pose_features
-from predictors.appearance import view_features
-from predictors.checkpoints import CheckpointError
 from predictors.dipa import AgentFrames, ConfigError, DiPA, DiPAConfig
-from predictors.training import RESUME_FILE
+from predictors.models.appearance import view_features
+from predictors.models.modelfile import CheckpointError
+from predictors.models.training import RESUME_FILE
 
 H, T, S = 10, 30, 16
 TIMES = np.arange(-(H - 1), 1) * 0.1
@@ -178,9 +178,9 @@ def test_the_pose_stage_is_frozen_under_the_trajectory_network(cue: Dataset) -> 
 def test_a_warm_started_network_forecasts_what_its_dipa_does(cue: Dataset) -> None:
     """Before the appearance branch learns anything, the warm-started network is DiPA:
     same means and weights, whatever the appearance input."""
-    from predictors.appearance import warm_start
-    from predictors.checkpoints import TimeGrid
     from predictors.dipa import DiPANetwork
+    from predictors.models.appearance import warm_start
+    from predictors.models.modelfile import TimeGrid
 
     predictor = AppPose(epochs=1)
     grid = TimeGrid.of(cue.split("train"))
@@ -247,7 +247,7 @@ def test_app_net_starts_from_the_required_dipa_checkpoint_without_training_dipa(
     checkpoint as ``required``, the warm start loads it (no DiPA epoch runs) and is that
     network bit for bit. A checkpoint of another seed is refused, not silently used."""
     from benchmark.protocol import requirements
-    from predictors.training import TrainingError
+    from predictors.models.training import TrainingError
 
     dipa_options = {"epochs": 3, "batch_size": 64, "modes": 2}
     train, val = cue.split("train").subset(np.arange(256)), cue.split("val")
@@ -345,7 +345,7 @@ def test_cross_fitting_folds_keep_each_track_whole() -> None:
 
 
 def test_appearance_dropout_acts_in_training_only_and_is_off_by_default(cue: Dataset) -> None:
-    from predictors.checkpoints import TimeGrid
+    from predictors.models.modelfile import TimeGrid
 
     grid = TimeGrid.of(cue.split("train"))
     motion, appearance = torch.randn(4, H, 4), torch.randn(4, H, 51 + 4)
@@ -638,7 +638,7 @@ def test_app_pose_on_a_dataset_without_keypoints_names_the_command(tmp_path: Pat
 
 def _mixture(rng: np.random.Generator, b: int = 4, k: int = 3, t: int = 5,
              floor: float = 0.01):
-    from predictors.layers import MixtureOutput
+    from predictors.models.layers import MixtureOutput
 
     tril = rng.normal(size=(b, k, t, 3))
     tril[..., [0, 2]] = np.abs(tril[..., [0, 2]]) + 0.05
@@ -649,7 +649,7 @@ def _mixture(rng: np.random.Generator, b: int = 4, k: int = 3, t: int = 5,
 def test_merged_mixture_is_the_moment_matched_mixture_of_the_heads() -> None:
     """Mode k of the merge: the heads' mean weight of mode k, and the mean and covariance
     of the heads' k-th modes pooled with their weights (written out here per instance)."""
-    from predictors.layers import covariances_from_tril, merge_mixtures
+    from predictors.models.layers import covariances_from_tril, merge_mixtures
 
     rng = np.random.default_rng(0)
     heads = [_mixture(rng) for _ in range(3)]
@@ -682,7 +682,7 @@ def test_several_heads_share_one_cnn_and_their_merge_is_the_forecast(
     of the heads' losses, and the forecast is the merge of the heads' mixtures."""
     from predictors.app_net import HeadsObjective, MergedHeads
     from predictors.dipa import MixtureObjective
-    from predictors.layers import merge_mixtures
+    from predictors.models.layers import merge_mixtures
 
     seeds: dict[str, int] = {}
     original = app_net_module.train_model

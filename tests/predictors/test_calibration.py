@@ -10,9 +10,9 @@ import pytest
 
 from benchmark.data.format import Dataset, open_dataset
 from benchmark.protocol import Forecast, History
-from predictors.calibration import GAIN_RANGE, cv_path, fit_gain, with_gain
-from predictors.checkpoints import CONFIG_FILE, CheckpointError
 from predictors.dipa import DiPA
+from predictors.models.mean_gain import GAIN_RANGE, cv_path, fit_gain, with_gain
+from predictors.models.modelfile import CONFIG_FILE, CheckpointError
 from tests.helpers import write_tiny_dataset
 
 FAST = {"epochs": 4, "patience": 2}

@@ -22,9 +22,9 @@ from benchmark.data.format import Dataset, open_dataset
 from benchmark.fileio import sha256_file
 from benchmark.protocol import History, validate_forecast
 from predictors import dipa
-from predictors.checkpoints import CheckpointError, HistoryMismatchError, TimeGrid
 from predictors.dipa import DiPA, MixtureObjective
-from predictors.training import LOG_FILE, RESUME_FILE, TensorBatches, TrainingError
+from predictors.models.modelfile import CheckpointError, HistoryMismatchError, TimeGrid
+from predictors.models.training import LOG_FILE, RESUME_FILE, TensorBatches, TrainingError
 from tests.helpers import write_tiny_dataset
 
 FAST = {"epochs": 6, "patience": 3}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from predictors import frames
+from predictors.models import frames
 
 TIMES = np.arange(-9, 1) * 0.1
 

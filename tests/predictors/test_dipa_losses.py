@@ -11,13 +11,13 @@ import pytest
 import torch
 
 from predictors.dipa import DiPAConfig, MixtureObjective
-from predictors.layers import (
+from predictors.models.layers import (
     MixtureDecoder,
     MixtureOutput,
     TrajectoryEncoder,
     covariances_from_tril,
 )
-from predictors.losses import (
+from predictors.models.losses import (
     MEAN_MODE,
     LossSchedule,
     gaussian_log_density,

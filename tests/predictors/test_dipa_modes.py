@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from predictors.checkpoints import TimeGrid
 from predictors.dipa import DiPAConfig, DiPANetwork, MixtureObjective
-from predictors.losses import MEAN_MODE
-from predictors.training import TensorBatches, seeded, train_model
+from predictors.models.losses import MEAN_MODE
+from predictors.models.modelfile import TimeGrid
+from predictors.models.training import TensorBatches, seeded, train_model
 
 GRID = TimeGrid(np.arange(-3, 1) * 0.5, np.arange(1, 7) * 0.5)
 SPEED_MPS, VEER_M = 1.0, 2.0  # the branches end 2 m either side of straight ahead

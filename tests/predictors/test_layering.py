@@ -18,7 +18,7 @@ from benchmark.protocol import PredictorError
 
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGE = ROOT / "predictors"
-MODULES = sorted(PACKAGE.glob("*.py"))
+MODULES = sorted(PACKAGE.rglob("*.py"))
 SOURCES = sorted([*PACKAGE.rglob("*.py"), *(ROOT / "benchmark").rglob("*.py")])
 
 
@@ -36,7 +36,17 @@ def _pedbench_imports(path: Path) -> set[str]:
     return {m for m in found if m.split(".")[0] == "benchmark"}
 
 
-@pytest.mark.parametrize("path", MODULES, ids=lambda p: p.name)
+def _module_name(path: Path) -> str:
+    """``predictors.models.layers`` for ``predictors/models/layers.py``."""
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _ids(path: Path) -> str:
+    return str(path.relative_to(PACKAGE))
+
+
+@pytest.mark.parametrize("path", MODULES, ids=_ids)
 def test_predictors_import_only_the_protocol(path: Path) -> None:
     assert _pedbench_imports(path) <= {"benchmark.protocol"}
 
@@ -81,9 +91,9 @@ def test_the_private_check_sees_every_form(tmp_path: Path) -> None:
     assert sorted(_private_imports(source)) == ["._e", "a._f", "a._g.h", "a.b._d"]
 
 
-@pytest.mark.parametrize("path", MODULES, ids=lambda p: p.name)
+@pytest.mark.parametrize("path", MODULES, ids=_ids)
 def test_predictor_errors_derive_from_the_protocol_base(path: Path) -> None:
-    module = importlib.import_module(f"predictors.{path.stem}")
+    module = importlib.import_module(_module_name(path))
     errors = [cls for _, cls in inspect.getmembers(module, inspect.isclass)
               if issubclass(cls, Exception) and cls.__module__ == module.__name__]
     for cls in errors:

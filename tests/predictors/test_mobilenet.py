@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from benchmark.errors import PedbenchError
-from predictors.mobilenet import (
+from predictors.models.mobilenet import (
     FEATURES,
     DepthwiseConv2d,
     MobileNetV3Small,

@@ -12,7 +12,7 @@ import pytest
 import torch
 from torch import nn
 
-from predictors.training import (
+from predictors.models.training import (
     LOG_FILE,
     RESUME_FILE,
     TensorBatches,

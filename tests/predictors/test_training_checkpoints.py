@@ -10,7 +10,7 @@ import torch
 from torch import nn
 
 from benchmark.protocol import History
-from predictors.checkpoints import (
+from predictors.models.modelfile import (
     CONFIG_FILE,
     MODEL_FILE,
     CheckpointError,

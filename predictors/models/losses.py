@@ -33,7 +33,7 @@ e_k is large and weight moves to the mean mode. The price is calibration: the me
 more probable than how often it is the closest. The NLL also trains the weights, towards
 the mixture's responsibilities.
 
-The determinant and quadratic form of Σ = L Lᵀ + ε I (see :mod:`predictors.layers`) are
+The determinant and quadratic form of Σ = L Lᵀ + ε I (see :mod:`predictors.models.layers`) are
 written as sums of squares, so neither can cancel to zero or below in float32.
 """
 
@@ -46,7 +46,7 @@ import torch
 from torch import Tensor
 from torch.nn import functional
 
-from predictors.layers import MixtureOutput
+from predictors.models.layers import MixtureOutput
 
 _LOG_2PI = math.log(2.0 * math.pi)
 # Keeps the gradient of ‖d‖ finite when a mode hits the target exactly (1e-3 mm).

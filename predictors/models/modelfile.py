@@ -18,8 +18,8 @@ import torch
 from torch import Tensor, nn
 
 from benchmark.protocol import History, NDArrayF64, PredictorError
-from predictors.calibration import GAIN_RANGE, fit_gain
-from predictors.training import atomic_json_save, atomic_torch_save
+from predictors.models.mean_gain import GAIN_RANGE, fit_gain
+from predictors.models.training import atomic_json_save, atomic_torch_save
 
 MODEL_FILE = "model.pt"
 CONFIG_FILE = "config.json"
@@ -165,7 +165,7 @@ class CheckpointedModel:
     grid: TimeGrid | None
     training: dict[str, Any]
     #: Gain of the mean mode's correction to constant velocity, fitted on val after
-    #: training (:mod:`predictors.calibration`); 1 keeps the network's forecast.
+    #: training (:mod:`predictors.models.mean_gain`); 1 keeps the network's forecast.
     mean_gain: float = 1.0
 
     def build_network(self, grid: TimeGrid) -> nn.Module:

@@ -30,9 +30,6 @@ import torch
 from torch import Tensor, nn
 
 from benchmark.protocol import Forecast, History, NDArrayF64, TrainingSplit
-from predictors import frames
-from predictors.calibration import with_gain
-from predictors.checkpoints import CheckpointedModel, TimeGrid
 from predictors.dipa import (
     AgentFrames,
     ConfigError,
@@ -42,8 +39,11 @@ from predictors.dipa import (
     MixtureObjective,
     coerce_option,
 )
-from predictors.layers import MixtureOutput, TrajectoryEncoder
-from predictors.training import TrainingError
+from predictors.models import frames
+from predictors.models.layers import MixtureOutput, TrajectoryEncoder
+from predictors.models.mean_gain import with_gain
+from predictors.models.modelfile import CheckpointedModel, TimeGrid
+from predictors.models.training import TrainingError
 
 #: Camera positions are given to the network in units of this many metres.
 VIEW_DISTANCE_SCALE_M = 20.0
@@ -260,7 +260,7 @@ class AppearancePredictor(CheckpointedModel):
         network, grid = self._require_trained()
         grid.check(history, self.name)
         agent = AgentFrames.of(history.positions, history.timestamps, self.settings)
-        from predictors.training import torch_threads
+        from predictors.models.training import torch_threads
 
         with torch_threads(self.predict_threads(history)), torch.inference_mode():
             output = network(self._tensor(agent.motion), *self.frame_inputs(history, agent))

@@ -22,7 +22,7 @@ from torch import Tensor, nn
 from torch.nn import functional
 
 from benchmark.protocol import NDArrayF64
-from predictors.frames import rotation_cos_sin
+from predictors.models.frames import rotation_cos_sin
 
 #: Default smallest standard deviation of every predicted position, metres.
 SIGMA_FLOOR_M = 0.01
