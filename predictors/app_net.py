@@ -123,38 +123,50 @@ shuffled per epoch; at inference the distinct crops of a History are found by th
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from torch import Tensor, nn
-from torch.nn import functional
+from torch import Tensor
 
 from benchmark.protocol import History, NDArrayI64, TrainingSplit
-from predictors.app_pose import agent_future, resume_key
 from predictors.dipa import NAME as DIPA
-from predictors.dipa import AgentFrames, ConfigError, DiPA, MixtureObjective
+from predictors.dipa import DiPA
 from predictors.models.appearance import (
     AppearanceNetwork,
     AppearanceOptions,
     AppearancePredictor,
+    agent_future,
     require_input,
+    resume_key,
     view_features,
     warm_start,
 )
-from predictors.models.layers import MixtureOutput, merge_mixtures
-from predictors.models.mobilenet import (
-    FEATURES,
-    IMAGENET_MEAN,
-    IMAGENET_STD,
-    MobileNetV3Small,
-    load_torchvision_weights,
+from predictors.models.backbone import AgentFrames, ConfigError, MixtureObjective
+from predictors.models.crops import (
+    ENCODE_CHUNK,
+    CropEncoder,
+    FrozenImages,
+    GroupedCropBatches,
+    HeadsObjective,
+    MergedHeads,
+    PoseModel,
+    distinct_crops,
+    heads_of,
 )
 from predictors.models.modelfile import TimeGrid
+from predictors.models.pose_targets import (
+    CropRowBatches,
+    PoseObjective,
+    mirror_targets,
+    pose_targets,
+    standardisation,
+    standardise,
+    track_folds,
+)
 from predictors.models.training import (
     TensorBatches,
     TrainingError,
@@ -164,16 +176,9 @@ from predictors.models.training import (
 )
 
 NAME = "app_net"
-#: Pose targets of stage 1 (:func:`pose_targets`) and per-frame channels of the keypoint
-#: bottleneck: x, y of 17 joints and three relative offsets, each standardised.
-KEYPOINT_CHANNELS = 17 * 2 + 3 * 2
 IMAGE_INPUTS = ("keypoints", "features")
 # Instances per History while the split's positions and views are gathered.
 _GATHER_BATCH = 4096
-# Most distinct crops encoded in one pass at inference (bounds activation memory).
-_ENCODE_CHUNK = 1024
-#: BatchNorm momentum of the CNN (torchvision's is 0.01; see :class:`CropEncoder`).
-BATCH_NORM_MOMENTUM = 0.1
 #: Defaults that differ from DiPA's (none: stages 2 and 3 train like DiPA).
 APP_NET_DEFAULTS: dict[str, Any] = {}
 
@@ -232,245 +237,6 @@ class AppNetOptions(AppearanceOptions):
     finetune_lr_scale: float = 0.6
     windows_per_group: int = 16
     pretrained: str | None = None
-
-
-class CropEncoder(nn.Module):
-    """(U, S, S, 3) uint8 distinct crops and (B, H) indices into them -> (B, H, channels)
-    per-frame features (the remaining inputs are passed through)."""
-
-    def __init__(self, image_crop: float, image_size: int, features: int,
-                 pretrained: str | None, image_input: str = "features",
-                 image_crop_width: float | None = None, image_width: int | None = None
-                 ) -> None:
-        super().__init__()
-        self.cnn = MobileNetV3Small(num_classes=None)
-        if pretrained:
-            load_torchvision_weights(self.cnn, pretrained, include_classifier=False)
-        # channels_last runs MobileNet's convolutions about 3x faster on the CPU.
-        self.cnn.to(memory_format=torch.channels_last)
-        # torchvision's BatchNorm momentum (0.01) suits ImageNet's million steps; after the
-        # few thousand here its running statistics would still be far from the batches'
-        # and the network would see other features in eval mode than it learnt on.
-        # (Momentum is no parameter: the names and shapes stay torchvision's.)
-        for module in self.cnn.modules():
-            if isinstance(module, nn.BatchNorm2d):
-                module.momentum = BATCH_NORM_MOMENTUM
-        #: The pose head of stage 1: 576 features -> standardised pose targets.
-        self.pose_head = nn.Linear(FEATURES, KEYPOINT_CHANNELS)
-        self.keypoints = image_input == "keypoints"
-        self.project = None if self.keypoints else nn.Linear(FEATURES, features)
-        self.channels = KEYPOINT_CHANNELS if self.keypoints else features
-        self.image_crop, self.image_size = image_crop, image_size
-        self.image_crop_width = image_crop if image_crop_width is None else image_crop_width
-        self.image_width = image_size if image_width is None else image_width
-        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1),
-                             persistent=False)
-        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1),
-                             persistent=False)
-
-    #: Keep the CNN's BatchNorms in eval mode while the module trains (stage 4): their
-    #: running statistics stay stage 1's, and batches of a few pedestrians' crops do not
-    #: replace them.
-    hold_batch_norm = False
-
-    def train(self, mode: bool = True) -> CropEncoder:
-        super().train(mode)
-        if mode and self.hold_batch_norm:
-            for module in self.cnn.modules():
-                if isinstance(module, nn.BatchNorm2d):
-                    module.eval()
-        return self
-
-    def encode(self, crops: Tensor) -> Tensor:
-        """(U, S, S, 3) uint8 -> (U, F) features."""
-        return self.project_features(self.cnn_features(crops))
-
-    def project_features(self, features: Tensor) -> Tensor:
-        """(..., 576) CNN features -> (..., channels) per-frame features: the predicted
-        keypoints, or the ReLU of the learnt projection."""
-        if self.project is None:
-            return self.pose_head(features)
-        return functional.relu(self.project(features))
-
-    def cnn_features(self, crops: Tensor) -> Tensor:
-        """(U, S, S, 3) uint8 -> (U, 576) pooled MobileNetV3-Small features."""
-        return self.cnn.features_vector(self.view(crops))
-
-    def view(self, crops: Tensor) -> Tensor:
-        """(U, S, S, 3) uint8 -> (U, 3, image_size, image_width) what the CNN sees: the
-        centre window, resized, normalised, channels last."""
-        side = crops.shape[1]
-        tall = max(1, round(side * self.image_crop))
-        wide = max(1, round(side * self.image_crop_width))
-        top, left = (side - tall) // 2, (side - wide) // 2
-        crops = crops[:, top : top + tall, left : left + wide]
-        x = crops.permute(0, 3, 1, 2).float().div_(255.0)
-        size = (self.image_size, self.image_width)
-        if x.shape[-2:] != size:
-            shrink = x.shape[-2] >= size[0] and x.shape[-1] >= size[1]
-            x = functional.interpolate(x, size=size, mode="area" if shrink else "bilinear")
-        return ((x - self.mean) / self.std).contiguous(memory_format=torch.channels_last)
-
-    def forward(self, crops: Tensor, index: Tensor, *rest: Tensor
-                ) -> tuple[Tensor, tuple[Tensor, ...]]:
-        return _chunked(self.encode, crops, self.training)[index], rest
-
-
-def _chunked(encode: Callable[[Tensor], Tensor], crops: Tensor, training: bool) -> Tensor:
-    """``encode(crops)``, in chunks of ``_ENCODE_CHUNK`` crops when not training (inference
-    on a whole split would otherwise hold every crop's activations at once)."""
-    if training or len(crops) <= _ENCODE_CHUNK:
-        return encode(crops)
-    return torch.cat([encode(crops[i : i + _ENCODE_CHUNK])
-                      for i in range(0, len(crops), _ENCODE_CHUNK)])
-
-
-class MergedHeads(nn.Module):
-    """Several appearance networks (heads) on one CNN, their mixtures merged mode by mode
-    (:func:`predictors.models.layers.merge_mixtures`).
-
-    Head 0 owns the CNN and the pose head; every other head borrows them (they are plain
-    attributes of its crop encoder, not registered modules), so the weights are saved,
-    moved and trained once. Each head keeps its own projection, appearance branch and DiPA
-    (after the warm start the same DiPA but for the decoder's weights on the appearance
-    features). ``forward`` takes the inputs of one :class:`AppearanceNetwork` and returns
-    the merged mixture; :meth:`head_outputs` the heads' own.
-    """
-
-    def __init__(self, heads: list[AppearanceNetwork]) -> None:
-        super().__init__()
-        self.heads = nn.ModuleList(heads)
-        owner = heads[0].frame_encoder
-        for head in heads[1:]:
-            for name in ("cnn", "pose_head"):
-                delattr(head.frame_encoder, name)
-                object.__setattr__(head.frame_encoder, name, getattr(owner, name))
-
-    @property
-    def frame_encoder(self) -> CropEncoder:
-        """Head 0's crop encoder: the CNN and pose head every head uses."""
-        return self.heads[0].frame_encoder
-
-    @property
-    def dipa_lr_scale(self) -> float:
-        return self.heads[0].dipa_lr_scale
-
-    @dipa_lr_scale.setter
-    def dipa_lr_scale(self, value: float) -> None:
-        for head in self.heads:
-            head.dipa_lr_scale = value
-
-    def optimizer_groups(self) -> list[dict]:
-        """Every head's groups, each shared parameter (the CNN) in the first one only."""
-        seen: set[int] = set()
-        groups = []
-        for head in self.heads:
-            for group in head.optimizer_groups():
-                params = [p for p in group["params"] if id(p) not in seen]
-                seen.update(id(p) for p in params)
-                if params:
-                    groups.append({**group, "params": params})
-        return groups
-
-    def head_outputs(self, motion: Tensor, crops: Tensor, index: Tensor, *rest: Tensor
-                     ) -> list[MixtureOutput]:
-        """Each head's mixture; the CNN encodes each distinct crop once for all of them."""
-        features = _chunked(self.frame_encoder.cnn_features, crops, self.training)
-        return [head.decode(motion, head.frame_encoder.project_features(features)[index],
-                            *rest) for head in self.heads]
-
-    def forward(self, motion: Tensor, crops: Tensor, index: Tensor, *rest: Tensor
-                ) -> MixtureOutput:
-        return merge_mixtures(self.head_outputs(motion, crops, index, *rest))
-
-
-class HeadsObjective(MixtureObjective):
-    """DiPA's loss for :class:`MergedHeads`: training minimises the mean of the heads' own
-    losses (each head learns as it would alone; the shared CNN from all of them), and
-    validation scores the merged mixture, which is what the predictor returns."""
-
-    def loss(self, model: nn.Module, batch: tuple[Tensor, ...], epoch: int) -> Tensor:
-        weights = self.schedule.weights(epoch)
-        return torch.stack([self.schedule.combine(self._terms(output, batch[-1]), weights)
-                            for output in model.head_outputs(*batch[:-1])]).mean()
-
-
-#: Bytes of each crop compared first when grouping crops (:func:`distinct_crops`).
-_SAMPLED_BYTES = 512
-
-
-def distinct_crops(crops: np.ndarray) -> tuple[np.ndarray, NDArrayI64]:
-    """(U, S, S, 3) distinct crops of a (B, H, S, S, 3) array, in the order of their bytes,
-    and the (B, H) index of each frame's crop among them (exact byte equality).
-
-    Sorting whole crops is slow where most are repeated (a stride-1 batch holds each crop up
-    to H times, and equal crops compare to their last byte); with the sort below app_net
-    predicts the stride-1 test split at 1,557 instances/s instead of 836 on an AVX2 machine
-    (perf/RESULTS.md, ``perf/bench_app_net.py``). So the crops are grouped by an evenly
-    spaced sample of their bytes, each group checked byte for byte against its first
-    member, and only the groups' first members sorted whole; where a check fails the whole
-    crops are sorted. Either way the result is that of sorting the whole crops."""
-    b, h = crops.shape[:2]
-    flat = np.ascontiguousarray(crops).reshape(b * h, math.prod(crops.shape[2:]))
-    step = max(1, flat.shape[1] // _SAMPLED_BYTES)
-    sample = np.ascontiguousarray(flat[:, ::step])
-    _, first, inverse = np.unique(_rows(sample), return_index=True, return_inverse=True)
-    inverse = inverse.ravel()
-    if step > 1 and not all(np.array_equal(flat[i], flat[first[g]])
-                            for i, g in enumerate(inverse.tolist())):
-        _, first, inverse = np.unique(_rows(flat), return_index=True, return_inverse=True)
-        inverse = inverse.ravel()
-    elif step > 1:  # the groups are exact: put them in the order of their whole bytes
-        order = np.argsort(_rows(flat[first]).ravel(), kind="stable")
-        rank = np.empty_like(order)
-        rank[order] = np.arange(len(order))
-        first, inverse = first[order], rank[inverse]
-    return flat[first].reshape(-1, *crops.shape[2:]), inverse.reshape(b, h).astype(np.int64)
-
-
-def _rows(flat: np.ndarray) -> np.ndarray:
-    """(N, L) bytes -> (N,) items of L bytes each, which compare as byte strings."""
-    return np.ascontiguousarray(flat).view(np.dtype((np.void, flat.shape[1]))).ravel()
-
-
-class GroupedCropBatches:
-    """Training or validation batches of an image predictor, each with its distinct crops.
-
-    Args:
-        tensors: per-instance tensors (motion, optional views, target), row-aligned.
-        crop_index: (N, H) crop row of each history frame.
-        crops: (M, S, S, 3) uint8 crop array (a memory map is fine).
-        batch_size: instances per batch.
-        group: consecutive instances kept together (they share crops).
-        shuffle: shuffle the groups per epoch from the seed.
-    Yields ``(motion, crops (U, S, S, 3) uint8, index (B, H), *rest, target)``.
-    """
-
-    def __init__(self, tensors: tuple[Tensor, ...], crop_index: NDArrayI64, crops: np.ndarray,
-                 *, batch_size: int, group: int, shuffle: bool) -> None:
-        self.tensors, self.crop_index, self.crops = tensors, crop_index, crops
-        self.group = max(1, min(group, batch_size))
-        self.groups_per_batch = max(1, batch_size // self.group)
-        self.rows = len(crop_index)
-        self.shuffle = shuffle
-
-    def __len__(self) -> int:
-        return math.ceil(math.ceil(self.rows / self.group) / self.groups_per_batch)
-
-    def __call__(self, seed: int = 0) -> Iterator[tuple[Tensor, ...]]:
-        starts = np.arange(0, self.rows, self.group)
-        if self.shuffle:
-            starts = starts[np.random.default_rng(seed).permutation(len(starts))]
-        device = self.tensors[0].device
-        for first in range(0, len(starts), self.groups_per_batch):
-            rows = np.concatenate([np.arange(s, min(s + self.group, self.rows))
-                                   for s in starts[first : first + self.groups_per_batch]])
-            unique, inverse = np.unique(self.crop_index[rows], return_inverse=True)
-            crops = torch.from_numpy(np.take(self.crops, unique, axis=0)).to(device)
-            index = torch.from_numpy(inverse.reshape(len(rows), -1)).to(device)
-            picked = torch.from_numpy(rows).to(device)
-            motion, *rest = (t[picked] for t in self.tensors)
-            yield (motion, crops, index, *rest)
 
 
 class AppNet(AppearancePredictor):
@@ -612,7 +378,7 @@ class AppNet(AppearancePredictor):
                     (required or {}).get(DIPA))
                 network.dipa_lr_scale = self.options.trajectory_lr_scale
             encoded = self._encode_crops(network, train_batches, val_batches, estimators)
-            heads = _heads(network)
+            heads = heads_of(network)
             for h, head in enumerate(heads):
                 name = "frozen" if len(heads) == 1 else f"frozen{h + 1}"
                 summaries[name] = self._train_frozen(
@@ -695,11 +461,11 @@ class AppNet(AppearancePredictor):
             keep = fold != f if folds > 1 else np.ones(len(rows), bool)
             name = "pose" if folds == 1 else f"pose{f + 1}"
             summaries[name] = train_model(
-                _PoseModel(own), _PoseObjective(),
+                PoseModel(own), PoseObjective(),
                 CropRowBatches(rows[keep], targets[keep], crops, size, shuffle=True,
                                device=self.device,
                                mirrored=None if mirrored is None else mirrored[keep]),
-                CropRowBatches(val_rows, val_targets, val.crop_table()[1], _ENCODE_CHUNK,
+                CropRowBatches(val_rows, val_targets, val.crop_table()[1], ENCODE_CHUNK,
                                shuffle=False, device=self.device),
                 options, seed=seed, key={**key, "stage": name}, workdir=stage(name),
                 progress=progress, desc=f"train {self.name} (pose pretraining"
@@ -729,7 +495,7 @@ class AppNet(AppearancePredictor):
             summary = TrainingSummary(done["epochs_run"], done["best_epoch"] - 1,
                                       done["best_val_loss"], stopped_early=False,
                                       resumed_from_epoch=done["epochs_run"])
-        for head in _heads(network):
+        for head in heads_of(network):
             warm_start(head, dipa.network)
         return summary
 
@@ -759,9 +525,9 @@ class AppNet(AppearancePredictor):
             for i, model in enumerate(models):
                 picked = rows[which == i]
                 parts = []
-                for start in range(0, len(picked), _ENCODE_CHUNK):
+                for start in range(0, len(picked), ENCODE_CHUNK):
                     crops = torch.from_numpy(np.take(
-                        train.crops, picked[start : start + _ENCODE_CHUNK], axis=0))
+                        train.crops, picked[start : start + ENCODE_CHUNK], axis=0))
                     out = model.cnn_features(crops.to(self.device))
                     parts.append(model.project_features(out) if projected else out)
                 if not parts:
@@ -779,7 +545,7 @@ class AppNet(AppearancePredictor):
         """Stage 3 of one head (its resume state and key named ``name``): everything but
         the CNN and its pose head, on the table of :meth:`_encode_crops`."""
         rows, table, projected = encoded
-        model = _FrozenImages(head, table, projected)
+        model = FrozenImages(head, table, projected)
 
         def cached(batches: GroupedCropBatches, shuffle: bool) -> TensorBatches:
             index = torch.from_numpy(np.searchsorted(rows, batches.crop_index)).to(self.device)
@@ -830,169 +596,3 @@ def crop_keypoints(split: TrainingSplit) -> tuple[NDArrayI64, np.ndarray]:
     stacked = np.stack([points[r] for r in rows.tolist()]) if len(rows) else \
         np.zeros((0, 17, 3), np.float32)
     return rows, stacked.astype(np.float32)
-
-
-def track_folds(crop_index: NDArrayI64, rows: NDArrayI64, folds: int) -> NDArrayI64:
-    """(U,) fold of each of the sorted distinct crop ``rows``: the crops of one track (found
-    as the crops linked by shared windows of ``crop_index`` (N, H)) share a fold, tracks
-    alternating between the folds in the order of their first crop."""
-    if folds == 1:
-        return np.zeros(len(rows), np.int64)
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    index = np.searchsorted(rows, crop_index)
-    seen = crop_index >= 0
-    a, b = index[:, :-1][seen[:, :-1] & seen[:, 1:]], index[:, 1:][seen[:, :-1] & seen[:, 1:]]
-    graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(len(rows), len(rows)))
-    _, component = connected_components(graph, directed=False)
-    return (component % folds).astype(np.int64)
-
-
-def pose_targets(points: np.ndarray) -> np.ndarray:
-    """(U, 40, 2) pose targets of (U, 17, 3) keypoints: value and weight (1 where seen).
-
-    The 17 joints' x − 0.5 and y − 0.5, then three offsets that carry the cues with a small
-    spread of their own: nose − mean of the ears (which way the head faces), mean of the
-    ankles − mean of the hips (a step), mean of the shoulders − mean of the hips (a lean),
-    each x and y; an offset is seen where all its joints are."""
-    xy, seen = points[..., :2] - 0.5, points[..., 2] > 0
-
-    def offset(a: list[int], b: list[int]) -> tuple[np.ndarray, np.ndarray]:
-        return (xy[:, a].mean(1) - xy[:, b].mean(1),
-                np.repeat(seen[:, a + b].all(1, keepdims=True), 2, axis=1))
-
-    parts = [offset([0], [3, 4]), offset([15, 16], [11, 12]), offset([5, 6], [11, 12])]
-    values = np.concatenate([xy.reshape(len(xy), 17 * 2), *(v for v, _ in parts)], axis=1)
-    weights = np.concatenate([np.repeat(seen, 2, axis=1), *(w for _, w in parts)], axis=1)
-    return np.stack([values, weights.astype(values.dtype)], axis=-1).astype(np.float32)
-
-
-#: COCO-17 index of each joint's mirror image (left and right swap; nose stays).
-COCO_MIRROR = (0, 2, 1, 4, 3, 6, 5, 8, 7, 10, 9, 12, 11, 14, 13, 16, 15)
-
-
-def mirror_targets(points: np.ndarray) -> np.ndarray:
-    """(U, 17, 3) keypoints of the left-right mirrored crops: x -> 1 − x, and each left joint
-    becomes the right one (a mirrored left wrist is where a right wrist is seen)."""
-    mirrored = points[:, list(COCO_MIRROR)].copy()
-    mirrored[..., 0] = np.where(mirrored[..., 2] > 0, 1.0 - mirrored[..., 0], 0.0)
-    return mirrored
-
-
-def standardisation(targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Mean and standard deviation of each pose target over the crops where it is seen.
-
-    Standardising matters: in crop units the swinging legs dominate a plain squared error
-    (the nose's offset from the ears spreads by ~0.02 of the crop), and a CNN trained on it
-    from scratch learns the mean pose only (``studies/probe_pose_targets`` on the default
-    world, two epochs on 15,000 crops: pose-head R² on val −1.12 and a probe's facing
-    accuracy on profile heads 59 % in crop units; 0.36 and 80 % standardised)."""
-    values, weights = targets[..., 0], targets[..., 1]
-    count = np.maximum(weights.sum(0), 1.0)
-    mean = (values * weights).sum(0) / count
-    var = (np.square(values - mean) * weights).sum(0) / count
-    return mean.astype(np.float32), np.sqrt(var + 1e-8).astype(np.float32)
-
-
-def standardise(targets: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
-    out = targets.copy()
-    out[..., 0] = (targets[..., 0] - mean) / std * targets[..., 1]
-    return out
-
-
-class CropRowBatches:
-    """Batches of (crops (U, S, S, 3) uint8, targets (U, C, 2)) for given crop rows,
-    reshuffled per epoch from a seed; each batch's rows are read in ascending order (the
-    crop array may be a memory map). With ``mirrored`` (the targets of the mirrored crops)
-    a seeded half of each shuffled batch is mirrored left to right, with those targets."""
-
-    def __init__(self, rows: NDArrayI64, targets: np.ndarray, crops: np.ndarray,
-                 batch_size: int, *, shuffle: bool, device: torch.device,
-                 mirrored: np.ndarray | None = None) -> None:
-        self.rows, self.targets, self.crops = rows, torch.from_numpy(targets), crops
-        self.mirrored = None if mirrored is None else torch.from_numpy(mirrored)
-        self.batch_size, self.shuffle, self.device = batch_size, shuffle, device
-
-    def __len__(self) -> int:
-        return math.ceil(len(self.rows) / self.batch_size)
-
-    def __call__(self, seed: int = 0) -> Iterator[tuple[Tensor, Tensor]]:
-        rng = np.random.default_rng(seed)
-        order = rng.permutation(len(self.rows)) if self.shuffle else np.arange(len(self.rows))
-        flip = (rng.random(len(self.rows)) < 0.5) if self.mirrored is not None \
-            and self.shuffle else None
-        for start in range(0, len(order), self.batch_size):
-            picked = np.sort(order[start : start + self.batch_size])
-            crops = torch.from_numpy(np.take(self.crops, self.rows[picked], axis=0))
-            targets = self.targets[picked]
-            if flip is not None:
-                turn = torch.from_numpy(flip[picked])
-                crops[turn] = crops[turn].flip(2)  # (U, S, S, 3): the width axis
-                targets[turn] = self.mirrored[picked][turn]
-            yield crops.to(self.device), targets.to(self.device)
-
-
-class _PoseModel(nn.Module):
-    """The crop encoder's CNN and pose head: crops -> (U, 40) standardised pose targets."""
-
-    def __init__(self, encoder: CropEncoder) -> None:
-        super().__init__()
-        self.encoder = encoder
-
-    def forward(self, crops: Tensor) -> Tensor:
-        return self.encoder.pose_head(self.encoder.cnn_features(crops))
-
-
-class _PoseObjective:
-    """Mean squared error of the standardised pose targets where they are seen (1.0: no
-    better than the mean pose)."""
-
-    @staticmethod
-    def _error(model: nn.Module, batch: tuple[Tensor, Tensor]) -> tuple[Tensor, Tensor]:
-        crops, targets = batch
-        seen = targets[..., 1]
-        squared = (model(crops) - targets[..., 0]).square()
-        return (squared * seen).sum(), seen.sum()
-
-    def loss(self, model: nn.Module, batch: Any, epoch: int) -> Tensor:
-        total, count = self._error(model, batch)
-        return total / count.clamp(min=1.0)
-
-    def validate(self, model: nn.Module, batches: Any) -> dict[str, float]:
-        total = count = 0.0
-        for batch in batches:
-            t, c = self._error(model, batch)
-            total, count = total + float(t), count + float(c)
-        return {"pose_error": total / max(count, 1.0)}
-
-
-def _heads(network: AppearanceNetwork | MergedHeads) -> list[AppearanceNetwork]:
-    return list(network.heads) if isinstance(network, MergedHeads) else [network]
-
-
-class _FrozenImages(nn.Module):
-    """An appearance network whose CNN is replaced by a table of its features: forward
-    takes (motion, (B, H) rows of the table, *views) like the network takes crops. Only the
-    parameters outside the CNN and its pose head train."""
-
-    def __init__(self, network: AppearanceNetwork, table: Tensor, projected: bool) -> None:
-        super().__init__()
-        self.network = network
-        self.table = table  # a plain attribute: not saved in the resume states
-        self.projected = projected  # the table holds the frames' final encodings
-
-    def optimizer_groups(self) -> list[dict]:
-        """The network's groups (DiPA at its scale, the rest at 1) less the CNN and the
-        pose head."""
-        encoder = self.network.frame_encoder
-        frozen = {id(p) for p in (*encoder.cnn.parameters(), *encoder.pose_head.parameters())}
-        return [{**group, "params": [p for p in group["params"] if id(p) not in frozen]}
-                for group in self.network.optimizer_groups()]
-
-    def forward(self, motion: Tensor, index: Tensor, *rest: Tensor) -> Any:
-        net = self.network
-        per_frame = self.table[index]
-        if not self.projected:
-            per_frame = net.frame_encoder.project_features(per_frame)
-        return net.decode(motion, per_frame, *rest)

@@ -22,13 +22,14 @@ import torch
 from torch import Tensor
 
 from benchmark.protocol import History, NDArrayF32, TrainingSplit
-from predictors.dipa import AgentFrames
 from predictors.models.appearance import (
     AppearanceNetwork,
     AppearancePredictor,
+    agent_future,
     require_input,
-    split_digest,
+    resume_key,
 )
+from predictors.models.backbone import AgentFrames
 from predictors.models.modelfile import TimeGrid
 from predictors.models.training import TensorBatches, seeded, train_model
 
@@ -111,18 +112,3 @@ class AppPose(AppearancePredictor):
         self.network, self.grid = network.eval(), grid
         self.record_training(seed, summary)
         self.calibrate(val)
-
-
-def agent_future(future: np.ndarray, agent: AgentFrames) -> np.ndarray:
-    """(B, T, 2) world futures in each instance's agent frame."""
-    from predictors.models import frames
-
-    return frames.to_agent(np.asarray(future, dtype=np.float64), agent.origin, agent.rotation)
-
-
-def resume_key(predictor: AppearancePredictor, grid: TimeGrid, *splits: TrainingSplit
-         ) -> dict[str, Any]:
-    """The key a training's resume state is stored under: the predictor's name and options,
-    the time grid and the digest of the splits' data (:func:`split_digest`)."""
-    return {"predictor": predictor.name, "config": predictor.config, "grid": grid.to_json(),
-            "data": split_digest(*splits)}

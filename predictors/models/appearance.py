@@ -30,20 +30,20 @@ import torch
 from torch import Tensor, nn
 
 from benchmark.protocol import Forecast, History, NDArrayF64, TrainingSplit
-from predictors.dipa import (
+from predictors.models import frames
+from predictors.models.backbone import (
     AgentFrames,
     ConfigError,
-    DiPA,
     DiPAConfig,
     DiPANetwork,
     MixtureObjective,
+    check_splits,
     coerce_option,
 )
-from predictors.models import frames
 from predictors.models.layers import MixtureOutput, TrajectoryEncoder
 from predictors.models.mean_gain import with_gain
 from predictors.models.modelfile import CheckpointedModel, TimeGrid
-from predictors.models.training import TrainingError
+from predictors.models.training import TrainingError, torch_threads
 
 #: Camera positions are given to the network in units of this many metres.
 VIEW_DISTANCE_SCALE_M = 20.0
@@ -250,7 +250,7 @@ class AppearancePredictor(CheckpointedModel):
         return torch.as_tensor(np.asarray(array, dtype=np.float32), device=self.device)
 
     def _check_splits(self, train: TrainingSplit, val: TrainingSplit) -> TimeGrid:
-        return DiPA._check_splits(self, train, val)  # same rules as DiPA
+        return check_splits(self.name, train, val)  # the rules DiPA trains by
 
     def objective(self) -> MixtureObjective:
         return MixtureObjective(self.settings.schedule())
@@ -260,8 +260,6 @@ class AppearancePredictor(CheckpointedModel):
         network, grid = self._require_trained()
         grid.check(history, self.name)
         agent = AgentFrames.of(history.positions, history.timestamps, self.settings)
-        from predictors.models.training import torch_threads
-
         with torch_threads(self.predict_threads(history)), torch.inference_mode():
             output = network(self._tensor(agent.motion), *self.frame_inputs(history, agent))
         return with_gain(agent.forecast(output), history, self.mean_gain)
@@ -304,3 +302,16 @@ def split_digest(*splits: TrainingSplit) -> str:
         for array in (split.history, split.future, split.crop_index):
             digest.update(np.ascontiguousarray(array).tobytes())
     return digest.hexdigest()
+
+
+def agent_future(future: np.ndarray, agent: AgentFrames) -> np.ndarray:
+    """(B, T, 2) world futures in each instance's agent frame."""
+    return frames.to_agent(np.asarray(future, dtype=np.float64), agent.origin, agent.rotation)
+
+
+def resume_key(predictor: AppearancePredictor, grid: TimeGrid, *splits: TrainingSplit
+               ) -> dict[str, Any]:
+    """The key a training's resume state is stored under: the predictor's name and options,
+    the time grid and the digest of the splits' data (:func:`split_digest`)."""
+    return {"predictor": predictor.name, "config": predictor.config, "grid": grid.to_json(),
+            "data": split_digest(*splits)}

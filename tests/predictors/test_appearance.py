@@ -15,10 +15,12 @@ import torch
 
 from benchmark.data.format import Dataset, DatasetWriter, SplitArrays, open_dataset
 from predictors import app_net as app_net_module
-from predictors.app_net import AppNet, GroupedCropBatches, distinct_crops
+from predictors.app_net import AppNet
 from predictors.app_pose import AppPose, pose_features
-from predictors.dipa import AgentFrames, ConfigError, DiPA, DiPAConfig
+from predictors.dipa import DiPA
 from predictors.models.appearance import view_features
+from predictors.models.backbone import AgentFrames, ConfigError, DiPAConfig
+from predictors.models.crops import CropEncoder, GroupedCropBatches, distinct_crops
 from predictors.models.modelfile import CheckpointError
 from predictors.models.training import RESUME_FILE
 
@@ -178,8 +180,8 @@ def test_the_pose_stage_is_frozen_under_the_trajectory_network(cue: Dataset) -> 
 def test_a_warm_started_network_forecasts_what_its_dipa_does(cue: Dataset) -> None:
     """Before the appearance branch learns anything, the warm-started network is DiPA:
     same means and weights, whatever the appearance input."""
-    from predictors.dipa import DiPANetwork
     from predictors.models.appearance import warm_start
+    from predictors.models.backbone import DiPANetwork
     from predictors.models.modelfile import TimeGrid
 
     predictor = AppPose(epochs=1)
@@ -275,7 +277,7 @@ def test_app_net_starts_from_the_required_dipa_checkpoint_without_training_dipa(
 
 
 def test_pose_targets_are_the_joints_and_cue_offsets_standardised() -> None:
-    from predictors.app_net import pose_targets, standardisation, standardise
+    from predictors.models.pose_targets import pose_targets, standardisation, standardise
 
     rng = np.random.default_rng(5)
     points = np.concatenate([rng.random((50, 17, 2)), np.ones((50, 17, 1))], -1)
@@ -298,7 +300,7 @@ def test_mirrored_pose_batches_flip_crops_and_swap_left_and_right() -> None:
     """A crop whose left half is white, with a left wrist at x = 0.2 and the right one at
     0.7: mirrored, the white half is on the right and the left wrist is at 0.3 (where the
     right one was seen, mirrored); unseen joints stay unseen, at zero."""
-    from predictors.app_net import COCO_MIRROR, CropRowBatches, mirror_targets
+    from predictors.models.pose_targets import COCO_MIRROR, CropRowBatches, mirror_targets
 
     points = np.zeros((1, 17, 3), np.float32)
     points[0, 9] = [0.2, 0.5, 1.0]   # left wrist
@@ -333,7 +335,7 @@ def test_mirrored_pose_batches_flip_crops_and_swap_left_and_right() -> None:
 def test_cross_fitting_folds_keep_each_track_whole() -> None:
     """Three stride-1 tracks of 15 crops each: every crop of a track in one fold, tracks
     alternating; one fold is all zeros."""
-    from predictors.app_net import track_folds
+    from predictors.models.pose_targets import track_folds
 
     tracks = [np.arange(start, start + 6)[:, None] + np.arange(H)[None, :]
               for start in (0, 15, 30)]
@@ -524,20 +526,20 @@ def test_the_crop_encoder_sees_the_centre_window_it_is_given() -> None:
     image_width give the size the CNN sees; without the width options it is a square."""
     crops = torch.zeros((1, 96, 96, 3), dtype=torch.uint8)
     crops[:, 24:72, 32:64] = 255  # the centre 0.5 of the height and a third of the width
-    encoder = app_net_module.CropEncoder(0.5, 16, 8, None, image_crop_width=1 / 3,
+    encoder = CropEncoder(0.5, 16, 8, None, image_crop_width=1 / 3,
                                          image_width=8)
     seen = encoder.view(crops)
     assert seen.shape == (1, 3, 16, 8)
     white = (1.0 - encoder.mean) / encoder.std
     torch.testing.assert_close(seen, white.expand(1, 3, 16, 8))
-    square = app_net_module.CropEncoder(0.5, 16, 8, None).view(crops)
+    square = CropEncoder(0.5, 16, 8, None).view(crops)
     assert square.shape == (1, 3, 16, 16)
     assert square[0, 0, :, 0].lt(0).all() and square[0, 0, :, 8].gt(0).all()
     assert encoder.eval().cnn_features(crops).shape == (1, 576)
 
 
 def test_a_held_crop_encoder_trains_with_its_batch_norm_statistics_fixed() -> None:
-    encoder = app_net_module.CropEncoder(1.0, 16, 8, None)
+    encoder = CropEncoder(1.0, 16, 8, None)
     norms = [m for m in encoder.cnn.modules() if isinstance(m, torch.nn.BatchNorm2d)]
     crops = torch.randint(0, 255, (6, S, S, 3), dtype=torch.uint8)
     before = [m.running_mean.clone() for m in norms]
@@ -680,8 +682,8 @@ def test_several_heads_share_one_cnn_and_their_merge_is_the_forecast(
     """With appearance_heads=3: head h trains stage 3 with seed + h on the one CNN (head 0
     exactly as the one-head network does), the CNN is saved once, stage 4 trains the mean
     of the heads' losses, and the forecast is the merge of the heads' mixtures."""
-    from predictors.app_net import HeadsObjective, MergedHeads
-    from predictors.dipa import MixtureObjective
+    from predictors.models.backbone import MixtureObjective
+    from predictors.models.crops import HeadsObjective, MergedHeads
     from predictors.models.layers import merge_mixtures
 
     seeds: dict[str, int] = {}

@@ -22,7 +22,9 @@ from benchmark.data.format import Dataset, open_dataset
 from benchmark.fileio import sha256_file
 from benchmark.protocol import History, validate_forecast
 from predictors import dipa
-from predictors.dipa import DiPA, MixtureObjective
+from predictors.dipa import DiPA
+from predictors.models import backbone
+from predictors.models.backbone import MixtureObjective
 from predictors.models.modelfile import CheckpointError, HistoryMismatchError, TimeGrid
 from predictors.models.training import LOG_FILE, RESUME_FILE, TensorBatches, TrainingError
 from tests.helpers import write_tiny_dataset
@@ -74,7 +76,7 @@ def test_config_is_the_full_json_configuration() -> None:
     predictor = DiPA(epochs="3", learning_rate=1)
     assert predictor.config["epochs"] == 3 and predictor.config["learning_rate"] == 1.0
     assert predictor.config["modes"] == 5
-    assert set(predictor.config) == {f for f in dipa.DiPAConfig.__dataclass_fields__}
+    assert set(predictor.config) == {f for f in backbone.DiPAConfig.__dataclass_fields__}
     assert predictor.inputs == frozenset({"positions"})
 
 
@@ -91,7 +93,7 @@ def test_config_is_the_full_json_configuration() -> None:
     ],
 )
 def test_bad_options_fail_with_one_clear_error(options: dict, message: str) -> None:
-    with pytest.raises(dipa.ConfigError, match=message):
+    with pytest.raises(backbone.ConfigError, match=message):
         DiPA(**options)
 
 
@@ -158,10 +160,10 @@ def test_rotating_a_walking_history_rotates_its_forecast(walks, trained) -> None
 
 def test_appearance_features_plug_in_between_encoder_and_decoder(walks) -> None:
     grid = TimeGrid.of(walks.split("train"))
-    network = dipa.DiPANetwork(dipa.DiPAConfig(), grid, extra_features=7)
+    network = backbone.DiPANetwork(backbone.DiPAConfig(), grid, extra_features=7)
     motion, target = DiPA().agent_tensors(walks.split("val"))
     extra = torch.randn(len(motion), 7, requires_grad=True)
-    objective = MixtureObjective(dipa.DiPAConfig().schedule())
+    objective = MixtureObjective(backbone.DiPAConfig().schedule())
     loss = objective.loss(network, (motion, extra, target), epoch=0)
     loss.backward()
     assert extra.grad.abs().sum() > 0  # the decoder reads the extra features

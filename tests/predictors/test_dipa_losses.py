@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from predictors.dipa import DiPAConfig, MixtureObjective
+from predictors.models.backbone import DiPAConfig, MixtureObjective
 from predictors.models.layers import (
     MixtureDecoder,
     MixtureOutput,

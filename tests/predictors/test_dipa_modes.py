@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from predictors.dipa import DiPAConfig, DiPANetwork, MixtureObjective
+from predictors.models.backbone import DiPAConfig, DiPANetwork, MixtureObjective
 from predictors.models.losses import MEAN_MODE
 from predictors.models.modelfile import TimeGrid
 from predictors.models.training import TensorBatches, seeded, train_model
