@@ -1,124 +1,27 @@
 """``app_net``: DiPA with a per-frame MobileNetV3-Small image encoder (DESIGN §7; the paper's
 App-net).
 
-Each history crop is encoded on its own by one CNN (shared weights; no 3-D or video
-convolutions): RGB scaled to [0, 1], its centre ``image_crop`` fraction kept (a crop is twice
-the person's box, so the person fills the middle half of it), resized to ``image_size``
-(area averaging when shrinking), normalised with ImageNet's mean and standard deviation
-(so a torchvision checkpoint given with ``pretrained=PATH`` sees what it was trained on),
-MobileNetV3-Small's pooled 576 features. What the frame passes on (``image_input``):
+One CNN encodes each history crop on its own (shared weights, no 3-D or video convolutions;
+:class:`predictors.models.crops.CropEncoder`). A frame passes on (``image_input``) a learnt
+projection of the CNN's 576 features (``features``, the default: it gains more on the
+``initiation`` set, studies/app_net_stage3) or the pose head's 40 standardised pose targets
+(``keypoints``: a bottleneck that keeps posture and facing but hardly who the person is).
+Temporal convolutions across the frames, with the viewing geometry, then join DiPA's
+encoding, decoder and loss (:mod:`predictors.models.appearance`).
 
-- ``features`` (default): a learnt linear projection of the 576 features to
-  ``image_features`` values with ReLU.
-- ``keypoints``: the pose head's 40 predicted pose targets of stage 1 (17 keypoints and
-  three cue offsets, standardised: :func:`pose_targets`), a bottleneck that carries the
-  body's posture and which way it faces, but hardly who the person is.
+Training has up to four stages in one ``fit``, each resumable from its own subfolder; each
+stage's method says what it trains and why:
 
-Which is better was measured on the default world against ``dipa`` with the stage 3 of
-the version before, in which DiPA kept learning (studies/app_net_stage3):
-``features`` gained more on ``initiation``; the keypoint bottleneck, with or without
-cross-fitting, kept ``full`` closer to DiPA but its NLL gain on ``initiation`` at 3 s was
-not clear of zero.
+1. pose pretraining of the CNN on the dataset's keypoints (:meth:`AppNet._pretrain_pose`);
+2. the warm start from the ``dipa`` predictor (:meth:`AppNet._train_trajectory`);
+3. the appearance branch on the frozen CNN's cached encodings (:meth:`AppNet._train_frozen`);
+4. end-to-end fine-tuning, CNN included (:meth:`AppNet._finetune`).
 
-Then temporal convolutions across the frames (with the viewing geometry by default),
-concatenation with DiPA's trajectory encoding, DiPA's decoder and DiPA's loss: see
-:mod:`predictors.models.appearance`.
-
-Training has up to four stages, in one ``fit``, each resumable from its own subfolder:
-
-1. **Pose pretraining** (``pose_epochs``, default 6; needs the dataset's keypoints): the CNN
-   and a linear pose head regress every distinct training crop's pose targets (its 17
-   keypoints and three offsets: nose − ears, ankles − hips, shoulders − hips), each
-   standardised over the training crops (:func:`standardisation` says why), squared error
-   where seen, validated on the val split's crops. No ImageNet weights can be loaded
-   offline, and the mode loss alone gives the CNN too weak a signal to learn a body from
-   scratch in a CPU budget (measured: without this stage ``app_net`` only matched DiPA);
-   pose supervision teaches it where the joints are in a few epochs. At test time
-   ``app_net`` still sees only the crops. With the keypoint bottleneck the stage is
-   *cross-fitted* (``pose_folds``, default 2): the training pedestrians are split into
-   folds by track, one estimator is trained per fold on the others' crops, and stage 3
-   sees every training crop through an estimator that never saw it; the network keeps
-   estimator 1 (trained without fold 1) for val and test crops. Without it stage 3 reads
-   the estimator's poses on its own training crops, which are better than on new crops
-   (measured: standardised error 0.22 on them against 0.40 on val), learns to trust them
-   too much, and its forecasts are overconfident on the test split (NLL worse than
-   DiPA's). The folds cost no extra steps: each estimator trains on a fold's share.
-2. **Trajectory warm start** (``warm_start``, default on): the ``dipa`` predictor itself,
-   fitted with the same options, seed and data (so its network is bit for bit the one
-   ``pedbench run --predictor dipa`` trains, and ``app_net − dipa`` measures the appearance
-   branch rather than the spread between two DiPA trainings), then copied into the network
-   with the decoder's weights on the appearance features at zero, so the network starts as
-   that DiPA (:func:`predictors.models.appearance.warm_start`). Measured without it on the
-   default world:
-   the appearance branch overfits the few hundred training pedestrians (train loss falling
-   while val loss rises from epoch ~25: clothing and build identify the few hundred
-   training pedestrians) before the trajectory part has converged, and early stopping
-   returns a network whose modes are worse than DiPA's on every set. The predictor
-   declares ``requires = {"dipa": <its DiPA options>}``, so the harness trains that
-   ``dipa`` with the same seed first and hands over its checkpoint, which is loaded instead
-   of training the same DiPA again; called without it, ``fit`` trains the DiPA itself.
-3. **Appearance network on the frozen CNN** (DiPA's ``epochs`` and ``patience``): every
-   distinct train and val crop is encoded once by the frozen CNN (eval mode); the temporal
-   convolutions (and the projection, with ``image_input=features``) train on those cached
-   encodings with DiPA's loss, as cheap per epoch as ``app_pose``. After a warm start the
-   DiPA part learns at ``trajectory_lr_scale`` of the rate, by default 0: DiPA stays as
-   ``dipa`` trained it and only the decoder's weights on the appearance features learn, so
-   the appearance branch can add to DiPA's forecast but not unlearn it; everything learns
-   at ``appearance_lr_scale`` (0.5) of ``learning_rate``, the likelihood term is at full
-   weight from the first epoch, and the warm-started weights are kept unless an epoch
-   beats them on val. The CNN and the pose head stay as stage 1 left them. Measured on the
-   default world (studies/app_net_stage3): with the DiPA part learning at 0.1
-   of the rate, stage 3 reshaped DiPA's short-horizon mixture and its NLL on the full test
-   set at 1 s was worse than ``dipa``'s by about twice ``dipa``'s own interval. What is
-   validated, kept and returned is a moving average of the weights (``appearance_average``,
-   decay 0.998 per step, about three epochs): stage 3 overfits the few hundred training
-   pedestrians within a few epochs, and without the average which early epoch won on val
-   decided much of the result (studies/app_net_stage3: stage-3
-   seeds alone moved the full-set NLL at 1 s from +0.015 to +0.055 against ``dipa``).
-4. **End-to-end fine-tuning** (``finetune_epochs``, default 2): the CNN and the appearance
-   branch together, with DiPA's loss, at ``finetune_lr_scale`` (0.6) of stage 3's learning
-   rate, the CNN's BatchNorm statistics held at stage 1's (:attr:`CropEncoder.hold_batch_norm`);
-   after a warm start the DiPA part keeps stage 3's ``trajectory_lr_scale`` (frozen by
-   default), the moving average is validated and kept, and stage 3's weights stay unless
-   an epoch beats them on val. The paper's App-net trains its CNN against the mode loss,
-   and this stage does that, at about a minute per epoch on the default world. Measured
-   (studies/app_net_stage3): at the full learning rate, without the average,
-   without keeping stage 3's weights and with the BatchNorm statistics following stage 4's
-   batches, one epoch undid most of stage 3's gain on val; with the statistics following,
-   neither epoch beat stage 3 even at a tenth of its rate. The rate was chosen on val
-   (studies/app_net_stage3): 0.6 over 0.3 and over a third
-   epoch at 0.3.
-
-**Several heads** (``appearance_heads`` = K, default 1, the single network of the paper):
-stage 3 trains K appearance branches
-(heads) on the one table of cached encodings, head h with seed ``seed + h``, each exactly as
-the one-head network trains its own (head 0 *is* that network until stage 4); stage 4 then
-fine-tunes the one CNN with all heads at once, on the mean of the heads' losses
-(:class:`HeadsObjective`), validating their merge. Every head starts from the same DiPA,
-whose weights stay frozen but for the decoder's on the appearance features, so mode k of
-one head is mode k of another: the forecast merges the heads' mixtures mode by mode into
-one mixture of ``modes`` modes (:func:`predictors.models.layers.merge_mixtures`), and the
-mean mode's gain is fitted once on it. Stage 3's seed moves the cue-window NLL by up to 0.2
-nats (studies/app_net_heads); the merge averages that out. Four heads were
-chosen on val over one (studies/app_net_heads) on the condition that one
-training fits 15 minutes; on the AVX2 machines since it did not, and the default went back
-to one head by that round's rule.
-
-With ``image_input=features pose_epochs=0`` stage 3 runs on a randomly initialised CNN and
-stage 4 is the only one that teaches the CNN, as the paper describes; it needs no keypoints
-in the dataset.
-
-No augmentation where the forecast is learnt (stages 3 and 4): a mirrored crop faces the
-other way in the world, so flipping would teach the wrong direction. Stage 1 may mirror
-(``pose_mirror``): a crop mirrored left to right, with its keypoints mirrored and left and
-right joints swapped (:func:`mirror_targets`), is a correct pose example, and the pose CNN
-learns the same posture from either side.
-
-Overlapping windows share crops: a stride-1 track gives consecutive windows nine crops in
-common. Every forward pass therefore encodes each *distinct* crop of the batch once and
-gathers the encodings per window. In training, batches are made of groups of
-``windows_per_group`` consecutive instances (which share most of their crops), the groups
-shuffled per epoch; at inference the distinct crops of a History are found by their bytes.
+With ``image_input=features pose_epochs=0`` stage 4 alone teaches the CNN, as the paper
+describes, and the dataset needs no keypoints. No augmentation where the forecast is learnt:
+a mirrored crop faces the other way in the world, so flipping would teach the wrong
+direction; stage 1 may mirror (``pose_mirror``), as a mirrored crop with mirrored keypoints
+is a correct pose example.
 """
 
 from __future__ import annotations
@@ -209,8 +112,10 @@ class AppNetOptions(AppearanceOptions):
     a warm start stage 3 trains DiPA too and always uses DiPA's);
     ``appearance_heads``: stage-3 heads trained on the one CNN, with seeds ``seed``,
     ``seed + 1``, …, fine-tuned together in stage 4 and merged mode by mode into one
-    K-mode mixture (:class:`MergedHeads`; 1: one head, the network of the paper; more
-    need ``warm_start``, which makes mode k of every head the same mode);
+    K-mode mixture (:class:`MergedHeads`; more need ``warm_start``, which makes mode k of
+    every head the same mode; 1, the network of the paper, is the default: four heads beat
+    one on val, studies/app_net_heads, but their training does not fit the 15 minutes one
+    training is given);
     ``finetune_epochs``: epochs of end-to-end
     training after the frozen-CNN stage (0: none); ``finetune_lr_scale``: its learning rate
     as a fraction of stage 3's; ``windows_per_group``: consecutive
@@ -246,8 +151,8 @@ class AppNet(AppearancePredictor):
         device: torch device; default CUDA when available, else CPU.
         threads: torch CPU threads (default: every core; the CNN's convolutions are large
             enough to use them).
-        **options: fields of :class:`predictors.dipa.DiPAConfig` (defaults changed as in
-            :data:`APP_NET_DEFAULTS`) and :class:`AppNetOptions`.
+        **options: fields of :class:`predictors.models.backbone.DiPAConfig` (defaults
+            changed as in :data:`APP_NET_DEFAULTS`) and :class:`AppNetOptions`.
     """
 
     name = NAME
@@ -312,9 +217,9 @@ class AppNet(AppearancePredictor):
         return AppearanceNetwork(self.settings, grid, encoder.channels, o, encoder)
 
     def predict_threads(self, history: History) -> int:
-        """One thread for a single instance: its few crops are too small a batch for more
-        to pay (median 12.7 ms on one thread against 15.7 ms on two on an AVX2 machine,
-        ``perf/bench_app_net.py``); ``threads`` otherwise."""
+        """One thread for a single instance, whose few crops are too small a batch for a
+        second thread to pay (perf/RESULTS.md, ``perf/bench_app_net.py``); ``threads``
+        otherwise."""
         return 1 if len(history.positions) <= 1 else self.threads
 
     def frame_inputs(self, history: History, agent: AgentFrames) -> tuple[Tensor, ...]:
@@ -403,10 +308,16 @@ class AppNet(AppearancePredictor):
                   val: GroupedCropBatches, seed: int, key: dict[str, Any],
                   workdir: Path | None, progress: bool) -> Any:
         """Stage 4: the whole network, CNN included, with DiPA's loss at full weight, at
-        ``finetune_lr_scale`` of stage 3's learning rate; after a warm start the DiPA part
-        keeps stage 3's ``trajectory_lr_scale`` (frozen by default), and, as in stage 3, the
-        moving average is what is validated and the starting weights are kept unless an
-        epoch beats them on val. Several heads train together (:class:`HeadsObjective`)."""
+        ``finetune_lr_scale`` (0.6, chosen on val over 0.3: studies/app_net_stage3) of stage
+        3's learning rate, as the paper's App-net trains its CNN against the mode loss.
+
+        After a warm start the DiPA part keeps stage 3's ``trajectory_lr_scale`` (frozen by
+        default). As in stage 3 the moving average is what is validated and the starting
+        weights are kept unless an epoch beats them on val, and the CNN's BatchNorm
+        statistics stay stage 1's (:attr:`CropEncoder.hold_batch_norm`): without these, one
+        epoch at the full rate undoes most of stage 3's gain on val, and with the statistics
+        following stage 4's batches no epoch beats stage 3 even at a tenth of the rate
+        (studies/app_net_stage3). Several heads train together (:class:`HeadsObjective`)."""
         o = self.options
         scale = o.finetune_lr_scale * (o.appearance_lr_scale if o.warm_start else 1.0)
         network.dipa_lr_scale = o.trajectory_lr_scale if o.warm_start else 1.0
@@ -430,11 +341,25 @@ class AppNet(AppearancePredictor):
                        seed: int, key: dict[str, Any], stage: Any, progress: bool,
                        summaries: dict[str, Any]
                        ) -> tuple[NDArrayI64, NDArrayI64, list[CropEncoder]]:
-        """Stage 1: the CNN and the pose head regress each distinct crop's standardised
-        pose targets (:func:`pose_targets`), cross-fitted over ``pose_folds`` folds of the
-        training pedestrians with the keypoint bottleneck. Returns the distinct train
-        crop rows and, per row, the fold whose estimator did not see it (its index into the
-        returned estimators; estimator 0 is the network's own)."""
+        """Stage 1: the CNN and a linear pose head regress each distinct training crop's
+        standardised pose targets (:func:`pose_targets`), squared error where seen,
+        validated on the val split's crops.
+
+        No ImageNet weights can be loaded offline, and the mode loss alone is too weak a
+        signal to learn a body from scratch in a CPU budget (without this stage ``app_net``
+        only matches DiPA); pose supervision teaches the CNN where the joints are in a few
+        epochs. At test time ``app_net`` still sees only the crops.
+
+        With the keypoint bottleneck the stage is cross-fitted over ``pose_folds`` folds of
+        the training pedestrians (by track): estimator f trains on the other folds' crops
+        and encodes fold f's for stage 3, and the network keeps estimator 1 for val and test
+        crops. An estimator's poses of its own training crops are better than of new ones
+        (standardised error 0.22 against 0.40 on val), so without cross-fitting stage 3
+        learns to trust them too much and its test forecasts are overconfident (NLL worse
+        than DiPA's). The folds cost no extra steps: each trains on a fold's share.
+
+        Returns the distinct train crop rows and, per row, the fold whose estimator did not
+        see it (its index into the returned estimators; estimator 0 is the network's own)."""
         rows, points = crop_keypoints(train)
         val_rows, val_points = crop_keypoints(val)
         targets, val_targets = pose_targets(points), pose_targets(val_points)
@@ -480,7 +405,12 @@ class AppNet(AppearancePredictor):
         data, loaded from its finished ``checkpoint`` (the harness's, see :attr:`requires`)
         or, without one, fitted here (one thread, as ``dipa`` trains by default); either way
         the network starts from the very DiPA that ``pedbench run --predictor dipa`` gives,
-        copied in by :func:`predictors.models.appearance.warm_start`."""
+        copied in by :func:`predictors.models.appearance.warm_start`, so ``app_net − dipa``
+        measures the appearance branch rather than the spread between two DiPA trainings.
+
+        Without the warm start the appearance branch overfits the few hundred training
+        pedestrians (clothing and build identify them) before the trajectory part has
+        converged, and early stopping returns modes worse than DiPA's on every set."""
         dipa = DiPA(device=str(self.device), **asdict(self.settings))
         if checkpoint is None:
             dipa.fit(train, val, seed=seed, progress=progress, workdir=workdir)
@@ -543,7 +473,20 @@ class AppNet(AppearancePredictor):
                       key: dict[str, Any], name: str, workdir: Path | None, progress: bool,
                       label: str) -> Any:
         """Stage 3 of one head (its resume state and key named ``name``): everything but
-        the CNN and its pose head, on the table of :meth:`_encode_crops`."""
+        the CNN and its pose head, with DiPA's loss and ``epochs``, on the table of
+        :meth:`_encode_crops` (as cheap per epoch as ``app_pose``).
+
+        After a warm start the likelihood term is at full weight from the first epoch, the
+        rest learns at ``appearance_lr_scale`` of ``learning_rate``, the warm-started weights
+        are kept unless an epoch beats them on val, and the DiPA part learns at
+        ``trajectory_lr_scale`` (0: only the decoder's weights on the appearance features
+        learn, so the branch can add to DiPA's forecast but not unlearn it; at 0.1 stage 3
+        reshapes DiPA's short-horizon mixture and its NLL on the full test set at 1 s is
+        worse than ``dipa``'s by about twice ``dipa``'s own interval). What is validated,
+        kept and returned is a moving average of the weights (``appearance_average``):
+        stage 3 overfits the training pedestrians within a few epochs, and without the
+        average which early epoch wins on val decides much of the result
+        (studies/app_net_stage3)."""
         rows, table, projected = encoded
         model = FrozenImages(head, table, projected)
 

@@ -37,9 +37,9 @@ NAME = "app_pose"
 #: Keypoint channels per frame: x, y and score of 17 joints.
 POSE_CHANNELS = 17 * 3
 #: Defaults that differ from DiPA's. ``patience`` 10, not 20: in the default world's training
-#: no best epoch came more than 7 epochs after the
-#: one before, so the last 10 of DiPA's 20 epochs of patience changed nothing; the learning
-#: rate's schedule is over ``epochs`` and stays as it was, so the network is the same.
+#: no best epoch comes more than 7 epochs after the one before, so DiPA's last 10 epochs of
+#: patience change nothing (the learning rate's schedule runs over ``epochs``, so the
+#: network is the same).
 APP_POSE_DEFAULTS: dict[str, Any] = {"patience": 10}
 # Instances per History while the split's features are gathered.
 _GATHER_BATCH = 4096
@@ -60,12 +60,11 @@ class AppPose(AppearancePredictor):
 
     Args:
         device: torch device; default CUDA when available, else CPU.
-        threads: torch CPU threads (default: every core; on two cores an epoch of the
-            default world took 5.4–5.7 s against 6.4–8.2 s on one,
-            ``perf/bench_epoch_threads.py``; pass 1 when another job shares the machine).
-        **options: fields of :class:`predictors.dipa.DiPAConfig` (defaults changed as in
-            :data:`APP_POSE_DEFAULTS`) and :class:`predictors.models.appearance.AppearanceOptions`
-            (e.g. ``views=false``).
+        threads: torch CPU threads (default: every core, which trains an epoch faster
+            than one, perf/RESULTS.md; pass 1 when another job shares the machine).
+        **options: fields of :class:`predictors.models.backbone.DiPAConfig` (defaults
+            changed as in :data:`APP_POSE_DEFAULTS`) and
+            :class:`predictors.models.appearance.AppearanceOptions` (e.g. ``views=false``).
     """
 
     name = NAME

@@ -7,7 +7,7 @@ vector (pose keypoints, or a CNN encoding of the crop) and, by default, the fram
 geometry; temporal convolutions across the H frames (:class:`TrajectoryEncoder`, the same
 block DiPA uses for positions) flatten them into ``appearance_features`` values, which are
 concatenated with DiPA's trajectory encoding and decoded by DiPA's mixture decoder. Training
-is DiPA's: the same loss (:class:`predictors.dipa.MixtureObjective`) and loop.
+is DiPA's: the same loss (:class:`predictors.models.backbone.MixtureObjective`) and loop.
 
 Viewing geometry (``views=true``, the default): a crop shows which way a person faces in the
 image; the camera's bearing turns that into a world direction. Each frame gets four
@@ -143,7 +143,8 @@ class AppearanceNetwork(nn.Module):
         super().__init__()
         channels = frame_channels + (VIEW_CHANNELS if options.views else 0)
         self.frame_encoder = frame_encoder
-        # Identity at 0, so that no random numbers are drawn (trainings stay as they were).
+        # Identity at 0: no random numbers are drawn, so torch's RNG stream, and with it the
+        # training, is that of the network without dropout.
         self.dropout = nn.Dropout(options.appearance_dropout) if options.appearance_dropout \
             else nn.Identity()
         self.appearance = TrajectoryEncoder(grid.history_steps, channels,

@@ -40,7 +40,16 @@ BATCH_NORM_MOMENTUM = 0.1
 
 class CropEncoder(nn.Module):
     """(U, S, S, 3) uint8 distinct crops and (B, H) indices into them -> (B, H, channels)
-    per-frame features (the remaining inputs are passed through)."""
+    per-frame features (the remaining inputs are passed through).
+
+    What the CNN sees (:meth:`view`): RGB scaled to [0, 1], the centre ``image_crop``
+    fraction of the crop (a crop is twice the person's box, so the person fills the middle
+    half of it), resized to ``image_size`` (area averaging when shrinking) and normalised
+    with ImageNet's mean and standard deviation, so a torchvision checkpoint given with
+    ``pretrained=PATH`` sees what it was trained on. Then MobileNetV3-Small's pooled 576
+    features, and either the pose head's standardised pose targets (``image_input=
+    keypoints``) or a learnt projection to ``features`` values with ReLU.
+    """
 
     def __init__(self, image_crop: float, image_size: int, features: int,
                  pretrained: str | None, image_input: str = "features",
@@ -50,7 +59,7 @@ class CropEncoder(nn.Module):
         self.cnn = MobileNetV3Small(num_classes=None)
         if pretrained:
             load_torchvision_weights(self.cnn, pretrained, include_classifier=False)
-        # channels_last runs MobileNet's convolutions about 3x faster on the CPU.
+        # channels_last: the memory layout MobileNet's convolutions run fastest in on a CPU.
         self.cnn.to(memory_format=torch.channels_last)
         # torchvision's BatchNorm momentum (0.01) suits ImageNet's million steps; after the
         # few thousand here its running statistics would still be far from the batches'
@@ -139,6 +148,14 @@ class MergedHeads(nn.Module):
     (after the warm start the same DiPA but for the decoder's weights on the appearance
     features). ``forward`` takes the inputs of one :class:`AppearanceNetwork` and returns
     the merged mixture; :meth:`head_outputs` the heads' own.
+
+    Stage 3 trains each head on the one table of cached encodings with seed ``seed + h``,
+    exactly as a one-head network trains its own; stage 4 fine-tunes the CNN with all heads
+    at once (:class:`HeadsObjective`). Every head starts from the same DiPA, whose weights
+    stay frozen but for the decoder's on the appearance features, so mode k of one head is
+    mode k of another and the mixtures can be merged mode by mode; the mean mode's gain is
+    fitted once, on the merge. Stage 3's seed moves the cue-window NLL by up to 0.2 nats,
+    and the merge averages that out (studies/app_net_heads).
     """
 
     def __init__(self, heads: list[AppearanceNetwork]) -> None:
@@ -208,12 +225,11 @@ def distinct_crops(crops: np.ndarray) -> tuple[np.ndarray, NDArrayI64]:
     and the (B, H) index of each frame's crop among them (exact byte equality).
 
     Sorting whole crops is slow where most are repeated (a stride-1 batch holds each crop up
-    to H times, and equal crops compare to their last byte); with the sort below app_net
-    predicts the stride-1 test split at 1,557 instances/s instead of 836 on an AVX2 machine
-    (perf/RESULTS.md, ``perf/bench_app_net.py``). So the crops are grouped by an evenly
-    spaced sample of their bytes, each group checked byte for byte against its first
+    to H times, and equal crops compare to their last byte). So the crops are grouped by an
+    evenly spaced sample of their bytes, each group checked byte for byte against its first
     member, and only the groups' first members sorted whole; where a check fails the whole
-    crops are sorted. Either way the result is that of sorting the whole crops."""
+    crops are sorted. Either way the result is that of sorting the whole crops; the grouping
+    makes ``app_net`` predict a stride-1 split about twice as fast (perf/RESULTS.md)."""
     b, h = crops.shape[:2]
     flat = np.ascontiguousarray(crops).reshape(b * h, math.prod(crops.shape[2:]))
     step = max(1, flat.shape[1] // _SAMPLED_BYTES)

@@ -17,23 +17,9 @@ Notation as in DESIGN §6: instance i, mode k, step t, target y_it, mean μ_ikt,
 - ``expected``: sqrt(mean_i Σ_k π_ik D_ik) with D detached — the RMS error expected under the
   weights (expRMS over every step). Only the weights learn from it.
 
-Why the last two: predRMS is the RMS error of the most probable mode and expRMS the
-weight-averaged one, and both are smallest when the weight sits on the mode nearest the
-conditional mean. The cross-entropy alone never puts it there when the future is
-ambiguous: in a left/right fork, straight ahead is never the closest mode, so it gets no
-weight and the top mode is a branch, √2 times worse in RMS
-(``tests/predictors/test_dipa_modes.py``). With both terms, for one history, the weights
-minimise mode · E[−log π_k*] + λ · Σ_k π_k e_k, where e_k = E[D_k | history] and
-λ = expected / (2 E), E being the batch's expected RMS (the gradient of the square root).
-The solution reweights the closest-mode probabilities p_k towards low expected error:
-π_k = p_k / (ν + λ e_k / mode), with ν normalising, and the mean mode takes weight even
-where it is seldom the closest once λ (e_k − e_0) is large. When the future is clear, the
-modes' e_k are alike and the weights follow p_k. When it is uncertain, a wrong specialist's
-e_k is large and weight moves to the mean mode. The price is calibration: the mean mode is
-more probable than how often it is the closest. The NLL also trains the weights, towards
-the mixture's responsibilities.
+Why the last two: :func:`mixture_loss_terms`.
 
-The determinant and quadratic form of Σ = L Lᵀ + ε I (see :mod:`predictors.models.layers`) are
+The determinant and quadratic form of Σ = L Lᵀ + ε I (:mod:`predictors.models.layers`) are
 written as sums of squares, so neither can cancel to zero or below in float32.
 """
 
@@ -111,6 +97,22 @@ def mixture_loss_terms(output: MixtureOutput, target: Tensor, *, mean_mode: bool
         target: (B, T, 2) true positions, metres.
         mean_mode: keep WTA off the mean mode; False lets WTA regress every mode (the loss
             without a mean mode, when the ``mean`` term has no weight).
+
+    Why ``mean`` and ``expected``: predRMS is the RMS error of the most probable mode and expRMS the
+    weight-averaged one, and both are smallest when the weight sits on the mode nearest the
+    conditional mean. The cross-entropy alone never puts it there when the future is
+    ambiguous: in a left/right fork, straight ahead is never the closest mode, so it gets no
+    weight and the top mode is a branch, √2 times worse in RMS
+    (``tests/predictors/test_dipa_modes.py``). With both terms, for one history, the weights
+    minimise mode · E[−log π_k*] + λ · Σ_k π_k e_k, where e_k = E[D_k | history] and
+    λ = expected / (2 E), E being the batch's expected RMS (the gradient of the square root).
+    The solution reweights the closest-mode probabilities p_k towards low expected error:
+    π_k = p_k / (ν + λ e_k / mode), with ν normalising, and the mean mode takes weight even
+    where it is seldom the closest once λ (e_k − e_0) is large. When the future is clear, the
+    modes' e_k are alike and the weights follow p_k. When it is uncertain, a wrong specialist's
+    e_k is large and weight moves to the mean mode. The price is calibration: the mean mode is
+    more probable than how often it is the closest. The NLL also trains the weights, towards
+    the mixture's responsibilities.
     """
     means = output.means
     ade = mode_ade(means, target)
@@ -142,7 +144,7 @@ class LossSchedule:
     the average path. ``mean`` and ``expected`` hold from the first epoch: ramping
     ``expected`` in lets the cross-entropy first drive the weight of a mean mode that is
     seldom the closest to almost zero, where its gradient (proportional to that weight)
-    cannot bring it back. Defaults are DiPA's (:class:`predictors.dipa.DiPAConfig`).
+    cannot bring it back. Defaults are DiPA's (:class:`predictors.models.backbone.DiPAConfig`).
     """
 
     wta: float = 1.0

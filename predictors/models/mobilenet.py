@@ -103,12 +103,11 @@ def _taps(size: int, kernel: int, stride: int, padding: int, out: int
 class _SmallMapDepthwise(torch.autograd.Function):
     """Depthwise convolution whose weight gradient is summed tap by tap.
 
-    The forward pass and the input gradient are torch's own. On the AVX2 machine (no
-    AVX-512) where it was measured, oneDNN's weight gradient of a depthwise convolution
-    whose kernel overhangs the whole map (MobileNetV3's 5x5 kernels on the 3x3 and 2x2 maps
-    of a small crop) took 14-47 ms for a batch of 128, against 0.3-0.6 ms for the input
-    gradient; one product and sum per kernel tap, forward included, takes 1.7-3.6 ms
-    (``perf/bench_depthwise.py``)."""
+    The forward pass and the input gradient are torch's own. Without AVX-512, oneDNN's
+    weight gradient of a depthwise convolution whose kernel overhangs the whole map
+    (MobileNetV3's 5x5 kernels on the 3x3 and 2x2 maps of a small crop) is tens of times
+    slower than its input gradient; one product and sum per kernel tap, forward included,
+    is several times faster than it (perf/RESULTS.md, ``perf/bench_depthwise.py``)."""
 
     @staticmethod
     def forward(ctx, x: Tensor, weight: Tensor, stride: int, padding: int  # type: ignore[override]
@@ -285,8 +284,8 @@ def _first_misfit(
     ``expected``, or None when every key fits."""
     for key, target in expected.items():
         if key not in state:
-            # BatchNorm's own loader fills in a missing step counter, and checkpoints saved
-            # by older code lack it; it never changes an output.
+            # BatchNorm's own loader fills in a missing step counter, which some torchvision
+            # checkpoints lack; it never changes an output.
             if key.endswith(".num_batches_tracked"):
                 continue
             missing = sum(k not in state for k in expected

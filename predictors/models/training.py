@@ -256,7 +256,7 @@ class _Run:
                  progress: bool, average_decay: float = 0.0) -> None:
         self.model, self.objective, self.options, self.seed = model, objective, options, seed
         identity: dict[str, Any] = {"run": dict(key), "seed": seed, "options": asdict(options)}
-        if average_decay:  # absent when off, so the keys of earlier runs stay valid
+        if average_decay:  # absent when off: keyed as if the option did not exist
             identity["average_decay"] = average_decay
         self.key = json.dumps(identity, sort_keys=True)
         #: The moving average of the weights (None: off); validated and kept instead.
