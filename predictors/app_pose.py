@@ -4,9 +4,9 @@ Per history frame the dataset's 17 COCO keypoints (from its pose backend: the sy
 world's ``oracle`` or a real estimator) become 51 channels: x − 0.5 and y − 0.5 in crop
 coordinates (zero where the score is zero, so an undetected joint carries no position) and
 the score. With the viewing geometry (``views=true``, default) four more channels follow
-(:func:`predictors.appearance.view_features`). Temporal convolutions across the frames,
+(:func:`predictors.models.appearance.view_features`). Temporal convolutions across the frames,
 concatenation with DiPA's trajectory encoding and DiPA's decoder and loss: see
-:mod:`predictors.appearance`.
+:mod:`predictors.models.appearance`.
 
 The whole split's features are small (N × H × 55 floats), so they are built once per fit
 and kept in memory like DiPA's motion features.
@@ -22,23 +22,24 @@ import torch
 from torch import Tensor
 
 from benchmark.protocol import History, NDArrayF32, TrainingSplit
-from predictors.appearance import (
+from predictors.models.appearance import (
     AppearanceNetwork,
     AppearancePredictor,
+    agent_future,
     require_input,
-    split_digest,
+    resume_key,
 )
-from predictors.checkpoints import TimeGrid
-from predictors.dipa import AgentFrames
-from predictors.training import TensorBatches, seeded, train_model
+from predictors.models.backbone import AgentFrames
+from predictors.models.modelfile import TimeGrid
+from predictors.models.training import TensorBatches, seeded, train_model
 
 NAME = "app_pose"
 #: Keypoint channels per frame: x, y and score of 17 joints.
 POSE_CHANNELS = 17 * 3
 #: Defaults that differ from DiPA's. ``patience`` 10, not 20: in the default world's training
-#: no best epoch came more than 7 epochs after the
-#: one before, so the last 10 of DiPA's 20 epochs of patience changed nothing; the learning
-#: rate's schedule is over ``epochs`` and stays as it was, so the network is the same.
+#: no best epoch comes more than 7 epochs after the one before, so DiPA's last 10 epochs of
+#: patience change nothing (the learning rate's schedule runs over ``epochs``, so the
+#: network is the same).
 APP_POSE_DEFAULTS: dict[str, Any] = {"patience": 10}
 # Instances per History while the split's features are gathered.
 _GATHER_BATCH = 4096
@@ -59,12 +60,11 @@ class AppPose(AppearancePredictor):
 
     Args:
         device: torch device; default CUDA when available, else CPU.
-        threads: torch CPU threads (default: every core; on two cores an epoch of the
-            default world took 5.4–5.7 s against 6.4–8.2 s on one,
-            ``perf/bench_epoch_threads.py``; pass 1 when another job shares the machine).
-        **options: fields of :class:`predictors.dipa.DiPAConfig` (defaults changed as in
-            :data:`APP_POSE_DEFAULTS`) and :class:`predictors.appearance.AppearanceOptions`
-            (e.g. ``views=false``).
+        threads: torch CPU threads (default: every core, which trains an epoch faster
+            than one, perf/RESULTS.md; pass 1 when another job shares the machine).
+        **options: fields of :class:`predictors.models.backbone.DiPAConfig` (defaults
+            changed as in :data:`APP_POSE_DEFAULTS`) and
+            :class:`predictors.models.appearance.AppearanceOptions` (e.g. ``views=false``).
     """
 
     name = NAME
@@ -111,18 +111,3 @@ class AppPose(AppearancePredictor):
         self.network, self.grid = network.eval(), grid
         self.record_training(seed, summary)
         self.calibrate(val)
-
-
-def agent_future(future: np.ndarray, agent: AgentFrames) -> np.ndarray:
-    """(B, T, 2) world futures in each instance's agent frame."""
-    from predictors import frames
-
-    return frames.to_agent(np.asarray(future, dtype=np.float64), agent.origin, agent.rotation)
-
-
-def resume_key(predictor: AppearancePredictor, grid: TimeGrid, *splits: TrainingSplit
-         ) -> dict[str, Any]:
-    """The key a training's resume state is stored under: the predictor's name and options,
-    the time grid and the digest of the splits' data (:func:`split_digest`)."""
-    return {"predictor": predictor.name, "config": predictor.config, "grid": grid.to_json(),
-            "data": split_digest(*splits)}

@@ -7,7 +7,7 @@ vector (pose keypoints, or a CNN encoding of the crop) and, by default, the fram
 geometry; temporal convolutions across the H frames (:class:`TrajectoryEncoder`, the same
 block DiPA uses for positions) flatten them into ``appearance_features`` values, which are
 concatenated with DiPA's trajectory encoding and decoded by DiPA's mixture decoder. Training
-is DiPA's: the same loss (:class:`predictors.dipa.MixtureObjective`) and loop.
+is DiPA's: the same loss (:class:`predictors.models.backbone.MixtureObjective`) and loop.
 
 Viewing geometry (``views=true``, the default): a crop shows which way a person faces in the
 image; the camera's bearing turns that into a world direction. Each frame gets four
@@ -30,20 +30,20 @@ import torch
 from torch import Tensor, nn
 
 from benchmark.protocol import Forecast, History, NDArrayF64, TrainingSplit
-from predictors import frames
-from predictors.calibration import with_gain
-from predictors.checkpoints import CheckpointedModel, TimeGrid
-from predictors.dipa import (
+from predictors.models import frames
+from predictors.models.backbone import (
     AgentFrames,
     ConfigError,
-    DiPA,
     DiPAConfig,
     DiPANetwork,
     MixtureObjective,
+    check_splits,
     coerce_option,
 )
-from predictors.layers import MixtureOutput, TrajectoryEncoder
-from predictors.training import TrainingError
+from predictors.models.layers import MixtureOutput, TrajectoryEncoder
+from predictors.models.mean_gain import with_gain
+from predictors.models.modelfile import CheckpointedModel, TimeGrid
+from predictors.models.training import TrainingError, torch_threads
 
 #: Camera positions are given to the network in units of this many metres.
 VIEW_DISTANCE_SCALE_M = 20.0
@@ -143,7 +143,8 @@ class AppearanceNetwork(nn.Module):
         super().__init__()
         channels = frame_channels + (VIEW_CHANNELS if options.views else 0)
         self.frame_encoder = frame_encoder
-        # Identity at 0, so that no random numbers are drawn (trainings stay as they were).
+        # Identity at 0: no random numbers are drawn, so torch's RNG stream, and with it the
+        # training, is that of the network without dropout.
         self.dropout = nn.Dropout(options.appearance_dropout) if options.appearance_dropout \
             else nn.Identity()
         self.appearance = TrajectoryEncoder(grid.history_steps, channels,
@@ -250,7 +251,7 @@ class AppearancePredictor(CheckpointedModel):
         return torch.as_tensor(np.asarray(array, dtype=np.float32), device=self.device)
 
     def _check_splits(self, train: TrainingSplit, val: TrainingSplit) -> TimeGrid:
-        return DiPA._check_splits(self, train, val)  # same rules as DiPA
+        return check_splits(self.name, train, val)  # the rules DiPA trains by
 
     def objective(self) -> MixtureObjective:
         return MixtureObjective(self.settings.schedule())
@@ -260,8 +261,6 @@ class AppearancePredictor(CheckpointedModel):
         network, grid = self._require_trained()
         grid.check(history, self.name)
         agent = AgentFrames.of(history.positions, history.timestamps, self.settings)
-        from predictors.training import torch_threads
-
         with torch_threads(self.predict_threads(history)), torch.inference_mode():
             output = network(self._tensor(agent.motion), *self.frame_inputs(history, agent))
         return with_gain(agent.forecast(output), history, self.mean_gain)
@@ -304,3 +303,16 @@ def split_digest(*splits: TrainingSplit) -> str:
         for array in (split.history, split.future, split.crop_index):
             digest.update(np.ascontiguousarray(array).tobytes())
     return digest.hexdigest()
+
+
+def agent_future(future: np.ndarray, agent: AgentFrames) -> np.ndarray:
+    """(B, T, 2) world futures in each instance's agent frame."""
+    return frames.to_agent(np.asarray(future, dtype=np.float64), agent.origin, agent.rotation)
+
+
+def resume_key(predictor: AppearancePredictor, grid: TimeGrid, *splits: TrainingSplit
+               ) -> dict[str, Any]:
+    """The key a training's resume state is stored under: the predictor's name and options,
+    the time grid and the digest of the splits' data (:func:`split_digest`)."""
+    return {"predictor": predictor.name, "config": predictor.config, "grid": grid.to_json(),
+            "data": split_digest(*splits)}
