@@ -220,6 +220,16 @@ def _horizon_label(key: str) -> str:
     return f"{float(key):g} s"
 
 
+def shown(value: float | None, metric: str) -> str:
+    """``value`` of ``metric`` (a block's metric or ECE) as every table prints it."""
+    return _fmt(value, metric_info(metric).decimals)
+
+
+def horizon_label(key: str) -> str:
+    """A horizon key as table headers print it ("3.0" -> "3 s")."""
+    return _horizon_label(key)
+
+
 # --- Markdown ---------------------------------------------------------------------------
 
 
@@ -521,6 +531,16 @@ def order_datasets(names: Sequence[str], first: str) -> list[str]:
 def render(groups: Mapping[str, Sequence[RunGroup]], *, first: str = "synthetic",
            datasets: Sequence[str] | None = None) -> tuple[str, str]:
     """(Markdown, LaTeX) of the run groups by dataset (:func:`benchmark.compare.load_groups`)."""
+    groups = selected(groups, datasets)
+    tables = [dataset_table(groups[name]) for name in order_datasets(list(groups), first)]
+    eth = eth_ucy_table(groups)
+    return markdown(tables, eth), latex(tables, eth)
+
+
+def selected(groups: Mapping[str, Sequence[RunGroup]], datasets: Sequence[str] | None = None
+             ) -> Mapping[str, Sequence[RunGroup]]:
+    """The run groups of ``datasets`` (every dataset when None), each dataset's records
+    checked to come from one build of it; raises ResultError when there are none."""
     if not groups:
         raise ResultError("no result records found; run 'pedbench run --predictor NAME' first")
     if datasets:
@@ -537,6 +557,4 @@ def render(groups: Mapping[str, Sequence[RunGroup]], *, first: str = "synthetic"
             raise ResultError(
                 f"records for dataset {name!r} come from different builds of it: {stale}; "
                 "re-run the stale predictors or remove their records")
-    tables = [dataset_table(groups[name]) for name in order_datasets(list(groups), first)]
-    eth = eth_ucy_table(groups)
-    return markdown(tables, eth), latex(tables, eth)
+    return groups
