@@ -293,6 +293,12 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
             reliability = figures.reliability_figure(records, out / f"reliability-{name}.png")
             if reliability is not None:
                 written.append(reliability)
+    if args.html:
+        from benchmark import webpage
+
+        written += webpage.write_site(groups, out / webpage.SITE_FOLDER,
+                                      datasets=args.dataset or None,
+                                      with_figures=not args.no_figures)
     for path in written:
         print(path)
     return 0
@@ -711,6 +717,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--submissions", metavar="DIR",
                    help="build it from the submission archives in DIR instead of a records "
                    "folder; each is validated, and refused ones are listed with the reason")
+    p.add_argument("--html", action="store_true",
+                   help="also write the static web site (OUT/html/: a page per dataset and an "
+                   "index, opens from disk)")
     p.set_defaults(func=cmd_leaderboard)
 
     p = sub.add_parser("submit", help="record(s), per-instance values and provenance of a "
