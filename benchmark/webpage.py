@@ -191,15 +191,20 @@ def _verdict(differences: Sequence[Difference], metric: str, subset: str,
             found = d
     if found is None:
         return None
-    low, high = found.ci95
-    p = "< 1e-6" if found.p_holm < 1e-6 else f"{found.p_holm:.2g}"
+    difference, low, high, p = (_finite(x) for x in (found.difference, *found.ci95,
+                                                      found.p_holm))
     return {"outcome": OUTCOMES[found.outcome], "metric_a": found.metric_a,
-            "metric_b": found.metric_b, "difference": found.difference, "low": low,
-            "high": high, "p_holm": found.p_holm, "pedestrians": found.pedestrians,
-            "n": found.n,
-            "summary": f"{found.metric_a} − {found.metric_b} = {found.difference:+.3f}, 95 % "
-                       f"interval [{low:+.3f}, {high:+.3f}], p (Holm) {p}, "
+            "metric_b": found.metric_b, "difference": difference, "low": low, "high": high,
+            "p_holm": p, "pedestrians": found.pedestrians, "n": found.n,
+            "summary": f"{found.metric_a} − {found.metric_b} = {_signed(difference)}, 95 % "
+                       f"interval [{_signed(low)}, {_signed(high)}], p (Holm) "
+                       f"{'—' if p is None else '< 1e-6' if p < 1e-6 else f'{p:.2g}'}, "
                        f"{found.pedestrians} pedestrians"}
+
+
+def _signed(value: float | None) -> str:
+    """A difference as ``pedbench compare`` prints it ("+0.012"); "—" for none."""
+    return "—" if value is None else f"{value:+.3f}"
 
 
 def _group_intervals(group: RunGroup, metric: str, horizons: Sequence[str]
@@ -296,8 +301,8 @@ def _e(text: Any) -> str:
 
 def _json_script(data: Any) -> str:
     """``data`` as the body of a JSON script element: "<" escaped, so no string in it can
-    close the element."""
-    return json.dumps(data, sort_keys=True, ensure_ascii=False,
+    close the element; a NaN (no JSON) is refused, every number is finite or null."""
+    return json.dumps(data, sort_keys=True, ensure_ascii=False, allow_nan=False,
                       separators=(",", ":")).replace("<", "\\u003c")
 
 

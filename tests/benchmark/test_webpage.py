@@ -38,7 +38,11 @@ def embedded(page: bytes) -> dict:
     """The JSON a page embeds."""
     found = re.search(rb'<script type="application/json" id="board-data">(.*?)</script>',
                       page, re.S)
-    return json.loads(found.group(1))
+    return json.loads(found.group(1), parse_constant=_no_constant)
+
+
+def _no_constant(name: str) -> None:
+    raise AssertionError(f"the page embeds {name}, which is no JSON (a browser refuses it)")
 
 
 class _Rows(HTMLParser):
