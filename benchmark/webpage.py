@@ -503,7 +503,8 @@ def _figure_section(art: Sequence[tuple[str, str, bytes]]) -> str:
     if not art:
         return ""
     shown_figures = "".join(
-        f'<figure><img src="data:image/png;base64,{base64.b64encode(png).decode("ascii")}" '
+        f'<figure><img decoding="async" src="data:image/png;base64,'
+        f'{base64.b64encode(png).decode("ascii")}" '
         f'alt="{_e(alt)}"><figcaption>{_e(caption)}</figcaption></figure>\n'
         for caption, alt, png in art)
     return f'<h2 id="figures">Figures</h2>\n{shown_figures}'

@@ -198,7 +198,8 @@ def test_the_site_is_deterministic_and_makes_no_request(run_results, tmp_path):
     assert webpage.site(groups) == first
     assert list(first) == ["index.html", "tiny.html"]
     page = first["tiny.html"].decode("utf-8")
-    assert page.count('<img src="data:image/png;base64,') == 1  # cv and da: no reliability
+    # cv and da: the metrics figure, and no reliability figure (no mode weights)
+    assert page.count('<img decoding="async" src="data:image/png;base64,') == 1
     assert not re.search(r"(src|href)=\"(?!data:|#|[\w.-]+\.html\")", page)
     assert not re.search(r"https?:|<link|@import|url\(|fetch\(|XMLHttpRequest", page)
     for name in ("<caption>", '<th scope="col"', '<th scope="row"', 'role="tablist"',
