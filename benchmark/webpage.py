@@ -125,6 +125,8 @@ def page_data(groups: Sequence[RunGroup]) -> dict[str, Any]:
 
 def _block_data(table: DatasetTable, block: Block, groups: Mapping[str, RunGroup],
                 verdicts: Mapping[tuple[str, str], Sequence[Difference]]) -> dict[str, Any]:
+    """One row block as the page embeds it: per row one cell per column of the table (None
+    in the columns an ECE block leaves empty)."""
     info = metric_info(block.metric)
     rows = []
     for row in block.rows:
@@ -394,12 +396,12 @@ def _table(data: Mapping[str, Any]) -> str:
         f'data-sort="{c}" aria-label="{_e(_column_title(data, col))}">'
         f'{_e(horizon_label(col["horizon"]))}</button></th>'
         for c, col in enumerate(columns))
-    parts = ['<div class="scroll">\n<table id="board">\n<caption>Table I of the paper on <code>'
-             f'{_e(data["dataset"])}</code>: metric blocks of predictor rows, each value the '
-             "mean over the predictor's training seeds; lower is better. "
-             "<strong>Bold</strong> (and ★) where a value beats every other row of its block "
-             "and column by a Holm-adjusted paired verdict. Distances in metres, NLL in "
-             "nats.</caption>\n<thead>\n",
+    parts = ['<p id="board-note">Each value is the mean over the predictor\'s training seeds; '
+             "lower is better. <strong>Bold</strong> (and ★) where a value beats every other "
+             "row of its block and column by a Holm-adjusted paired verdict. Distances in "
+             "metres, NLL in nats.</p>\n"
+             '<div class="scroll">\n<table id="board" aria-describedby="board-note">\n'
+             f'<caption>Table I on <code>{_e(data["dataset"])}</code></caption>\n<thead>\n',
              '<tr><th scope="col" rowspan="2" aria-sort="none" data-col="name">'
              '<button type="button" data-sort="name">Predictor</button></th>'
              f"{sets}</tr>\n<tr>{heads}</tr>\n</thead>\n"]
