@@ -137,7 +137,8 @@ def _block_data(table: DatasetTable, block: Block, groups: Mapping[str, RunGroup
             if block.horizon is not None and h != block.horizon:
                 cells.append(None)  # the column is not this block's (ECE)
                 continue
-            low, high = spread.get((subset, h), (None, None))
+            low, high = spread.get((subset, h), (None, None)) if value is not None else \
+                (None, None)
             evaluation = group.record.evaluations.get(subset)
             against = {}
             for other in groups:
