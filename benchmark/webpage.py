@@ -156,7 +156,8 @@ def _block_data(table: DatasetTable, block: Block, groups: Mapping[str, RunGroup
                 "pedestrians": None if evaluation is None else evaluation.pedestrians,
                 "against": against,
             })
-        rows.append({"predictor": row.predictor, "cells": cells})
+        rows.append({"predictor": row.predictor, "cells": cells,
+                     "k": "—" if row.modes is None else str(row.modes)})
     return {"metric": block.metric, "unit": info.unit, "horizon": block.horizon, "rows": rows}
 
 
@@ -387,7 +388,7 @@ def _controls(data: Mapping[str, Any]) -> str:
 
 def _table(data: Mapping[str, Any]) -> str:
     columns = data["columns"]
-    width = len(columns) + 1
+    width = len(columns) + 2  # the predictor, K, the values
     sets = "".join(
         f'<th scope="colgroup" colspan="{len(data["horizons"])}" data-set="{_e(s["name"])}">'
         f'{_e(s["title"])} <span class="count">n = {s["n"]}</span></th>' for s in data["sets"])
@@ -405,6 +406,7 @@ def _table(data: Mapping[str, Any]) -> str:
              f'<caption>Table I on <code>{_e(data["dataset"])}</code></caption>\n<thead>\n',
              '<tr><th scope="col" rowspan="2" aria-sort="none" data-col="name">'
              '<button type="button" data-sort="name">Predictor</button></th>'
+             '<th scope="col" rowspan="2"><abbr title="modes per forecast">K</abbr></th>'
              f"{sets}</tr>\n<tr>{heads}</tr>\n</thead>\n"]
     for b, block in enumerate(data["blocks"]):
         unit = f" ({block['unit']})" if block["unit"] else ""
@@ -441,7 +443,8 @@ def _row(block: Mapping[str, Any], row: Mapping[str, Any], index: int, detail: s
     return (f'<tr class="row" data-row="{index}" data-predictor="{_e(name)}"><th scope="row">'
             f'<a href="#p-{_e(name)}">{_e(name)}</a> <button type="button" class="more" '
             f'aria-expanded="false" aria-controls="{detail}" aria-label="details of {_e(name)} '
-            f'on {_e(block["metric"])}">details</button></th>{"".join(cells)}</tr>\n'
+            f'on {_e(block["metric"])}">details</button></th><td class="k">{_e(row["k"])}</td>'
+            f'{"".join(cells)}</tr>\n'
             f'<tr class="detail" id="{detail}" hidden><td colspan="{width}"></td></tr>\n')
 
 

@@ -46,41 +46,40 @@ def _no_constant(name: str) -> None:
 
 
 class _Rows(HTMLParser):
-    """(block metric, predictor, shown cell texts) of every predictor row of a page."""
+    """(block metric, predictor, [K] + shown value texts) of every predictor row of a
+    page: a value's text is its ``.val`` span less the star beside a best value."""
 
     def __init__(self) -> None:
         super().__init__()
         self.rows: list[tuple[str, str, list[str]]] = []
         self._metric = ""
-        self._in_value = 0
-        self._cell: list[str] | None = None
+        self._depth = 0  # > 0 inside a K cell or a value span; 1 where its text is read
 
     def handle_starttag(self, tag: str, attrs: list) -> None:
         attrs = dict(attrs)
+        kind = attrs.get("class")
         if tag == "tbody":
             self._metric = attrs.get("data-metric", "")
-        elif tag == "tr" and attrs.get("class") == "row":
+        elif tag == "tr" and kind == "row":
             self.rows.append((self._metric, attrs["data-predictor"], []))
-        elif tag == "td" and self.rows and "data-col" in attrs:
-            self._cell = []
+        elif tag == "td" and self.rows and ("data-col" in attrs or kind == "k"):
             self.rows[-1][2].append("")
-        elif tag == "span" and attrs.get("class") == "val":
-            self._in_value += 1
-        elif tag == "span" and self._in_value:
-            self._in_value += 1  # the star beside a best value is not the value
+            self._depth = int(kind == "k")
+        elif tag == "span" and (kind == "val" or self._depth):
+            self._depth += 1
 
     def handle_endtag(self, tag: str) -> None:
-        if tag == "span" and self._in_value:
-            self._in_value -= 1
+        if tag in ("span", "td") and self._depth:
+            self._depth -= 1
 
     def handle_data(self, data: str) -> None:
-        if self._in_value == 1:
+        if self._depth == 1:
             self.rows[-1][2][-1] += data
 
 
 def markdown_rows(md: str) -> list[tuple[str, str, list[str]]]:
-    """(block metric, predictor, cells without bold) of the Markdown leaderboard's first
-    table: the lines from its "| Metric |" header to the next blank line."""
+    """(block metric, predictor, [K] + cells without bold) of the Markdown leaderboard's
+    first table: the lines from its "| Metric |" header to the next blank line."""
     lines = md.splitlines()
     start = next(i for i, line in enumerate(lines) if line.startswith("| Metric |")) + 2
     rows, metric = [], ""
@@ -104,8 +103,8 @@ def test_shown_and_embedded_values_are_the_markdown_leaderboards(records):
     parser.feed(page.decode("utf-8"))
     assert parser.rows == expected
     data = embedded(page)
-    from_json = [(b["metric"], r["predictor"], ["" if c is None else c["text"]
-                                                 for c in r["cells"]])
+    from_json = [(b["metric"], r["predictor"], [r["k"]] + ["" if c is None else c["text"]
+                                                            for c in r["cells"]])
                  for b in data["blocks"] for r in b["rows"]]
     assert from_json == expected
     table = leaderboard.dataset_table(groups["synthetic"])
