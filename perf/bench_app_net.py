@@ -30,8 +30,9 @@ import torch
 from benchmark.data.catalog import resolve_dataset
 from predictors import app_net as app_net_module
 from predictors.app_net import AppNet
-from predictors.checkpoints import TimeGrid
-from predictors.dipa import DiPA, DiPANetwork
+from predictors.dipa import DiPA
+from predictors.models.backbone import DiPANetwork
+from predictors.models.modelfile import TimeGrid
 
 
 def _every_frame(crops: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,7 +1,7 @@
 """Milliseconds of a depthwise convolution's backward pass, per MobileNetV3-Small layer shape
 at a 40-pixel input (batch 128, channels_last): torch's input gradient and weight gradient
 alone (``aten.convolution_backward`` with one output each), and the weight gradient summed
-tap by tap as ``predictors.mobilenet.DepthwiseConv2d`` does where the kernel is larger than
+tap by tap as ``predictors.models.mobilenet.DepthwiseConv2d`` does where the kernel is larger than
 the map.
 
 Usage::
@@ -16,7 +16,7 @@ import time
 
 import torch
 
-from predictors.mobilenet import _SmallMapDepthwise
+from predictors.models.mobilenet import _SmallMapDepthwise
 
 # (channels, map side, kernel, stride) of the depthwise layers at a 40-pixel input.
 SHAPES = ((16, 20, 3, 2), (72, 10, 3, 2), (88, 5, 3, 1), (96, 5, 5, 2), (240, 3, 5, 1),

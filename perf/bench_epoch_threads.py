@@ -17,8 +17,9 @@ import torch
 
 from benchmark.data.catalog import resolve_dataset
 from predictors.app_pose import AppPose
-from predictors.dipa import DiPA, MixtureObjective
-from predictors.training import TensorBatches, seeded
+from predictors.dipa import DiPA
+from predictors.models.backbone import MixtureObjective
+from predictors.models.training import TensorBatches, seeded
 
 
 def epoch_seconds(name: str, dataset, threads: int) -> tuple[float, int]:

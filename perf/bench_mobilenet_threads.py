@@ -1,6 +1,6 @@
 """MobileNetV3-Small forward+backward speed with 1 and 2 torch threads (channels_last), with
 and without deterministic algorithms, and with the depthwise weight gradient summed tap by
-tap (``predictors.mobilenet.DepthwiseConv2d``, the default) against torch's own
+tap (``predictors.models.mobilenet.DepthwiseConv2d``, the default) against torch's own
 (``--depthwise torch`` or ``both``): shows how much a second thread costs when another
 process holds a core, and what the tap sums save where the 5x5 kernels overhang the map.
 
@@ -18,7 +18,7 @@ import time
 import torch
 from torch import nn
 
-from predictors.mobilenet import DepthwiseConv2d, MobileNetV3Small
+from predictors.models.mobilenet import DepthwiseConv2d, MobileNetV3Small
 
 
 def model(depthwise: str) -> MobileNetV3Small:

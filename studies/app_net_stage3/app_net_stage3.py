@@ -48,7 +48,7 @@ from benchmark.data.nuscenes.assemble import in_cue_window  # noqa: E402
 from benchmark.data.nuscenes.builder import initiations  # noqa: E402
 from benchmark.protocol import PredictorError  # noqa: E402
 from benchmark.results import horizon_key  # noqa: E402
-from predictors.training import TrainingSummary  # noqa: E402
+from predictors.models.training import TrainingSummary  # noqa: E402
 
 METRICS = ("predRMS", "NLL", "minADE", "minFDE")
 _LOADED = TrainingSummary(epochs_run=0, best_epoch=-1, best_value=0.0, stopped_early=True,

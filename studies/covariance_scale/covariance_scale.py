@@ -29,8 +29,8 @@ from benchmark import registry
 from benchmark.data.format import open_dataset
 from benchmark.errors import PedbenchError
 from benchmark.metrics import mixture_nll
-from predictors.calibration import batch_size
-from predictors.checkpoints import saved_config
+from predictors.models.mean_gain import batch_size
+from predictors.models.modelfile import saved_config
 
 _BOUNDS = (-3.0, 3.0)
 

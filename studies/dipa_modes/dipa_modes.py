@@ -44,7 +44,7 @@ from benchmark.data.format import Dataset
 from benchmark.protocol import Forecast
 from predictors.cv import ConstantVelocity
 from predictors.dipa import DiPA
-from predictors.losses import MEAN_MODE
+from predictors.models.losses import MEAN_MODE
 
 RESAMPLES, SEED = 2000, 0  # as benchmark.compare
 BINS = 10

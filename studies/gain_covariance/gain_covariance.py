@@ -1,6 +1,6 @@
 """What the mean mode's gain costs in NLL, and a mode-0 covariance that follows it.
 
-The gain (``predictors/calibration.py``) moves mode 0's mean to a + g (m₀ − a) and leaves
+The gain (``predictors/models/mean_gain.py``) moves mode 0's mean to a + g (m₀ − a) and leaves
 its covariance as trained, although the covariance was learnt around m₀. If the residual
 y − m₀ is independent of the correction c = m₀ − a, the residual around the moved mean is
 that residual plus (1 − g) c, whose covariance is Σ₀ + (1 − g)² c cᵀ. This script scores,
@@ -35,7 +35,7 @@ from covariance_scale import checkpoint_pairs, trained, with_val_and_test  # noq
 
 from benchmark import metrics  # noqa: E402
 from benchmark.errors import PedbenchError  # noqa: E402
-from predictors.calibration import batch_size, cv_path, with_gain  # noqa: E402
+from predictors.models.mean_gain import batch_size, cv_path, with_gain  # noqa: E402
 
 VARIANTS = ("fitted", "g = 1", "fitted, Σ₀ follows")
 

@@ -6,12 +6,12 @@ Usage::
     python studies/mean_gain/mean_gain.py --dataset DATASET --checkpoint DIR \\
         [--dataset ... --checkpoint ...]
 
-Both are unclipped (``predictors.calibration.fit_gain(..., clip=False)``) and computed
+Both are unclipped (``predictors.models.mean_gain.fit_gain(..., clip=False)``) and computed
 from the network's own forecast (gain 1); nothing is written.
 
 ``--axes`` adds a second table: the same least-squares gains split into the component of
 the correction along each agent's heading and the one across it (the agent frame of
-:mod:`predictors.frames`), on val and on test, and the test split's RMS distance at the
+:mod:`predictors.models.frames`), on val and on test, and the test split's RMS distance at the
 last step for constant velocity, the one val gain and the two val gains: whether a gain per
 axis would reach what one gain cannot.
 """
@@ -25,11 +25,11 @@ import numpy as np
 
 from benchmark.data.format import open_dataset
 from benchmark.errors import PedbenchError
-from predictors import frames
-from predictors.calibration import cv_path, fit_gain
-from predictors.checkpoints import saved_config
 from predictors.cv import velocities
 from predictors.dipa import DiPA
+from predictors.models import frames
+from predictors.models.mean_gain import cv_path, fit_gain
+from predictors.models.modelfile import saved_config
 
 #: Walkers, for the error decomposition of ``--axes``: last observed speed above this (m/s).
 WALKING_MPS = 0.3

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from predictors.app_net import CropEncoder
-from predictors.mobilenet import FEATURES
+from predictors.models.crops import CropEncoder
+from predictors.models.mobilenet import FEATURES
 
 
 def derived(k: np.ndarray) -> np.ndarray:
