@@ -273,7 +273,7 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
     out = paths.folder_path(args.out, "--out")
     refused: list[Any] = []
     if args.submissions:
-        groups, refused = _submitted_groups(args)
+        groups, refused, args.dataset = _submitted_groups(args)
     else:
         groups = load_groups(_results_dir(args))
     md, tex = leaderboard.render(groups, datasets=args.dataset or None)
@@ -304,23 +304,35 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
     return 0
 
 
-def _submitted_groups(args: argparse.Namespace) -> tuple[dict[str, Any], list[Any]]:
-    """The run groups of the archives in ``--submissions`` that validate, and the refused
-    ones, each also printed to stderr with its reason."""
+def _submitted_groups(args: argparse.Namespace
+                      ) -> tuple[dict[str, Any], list[Any], list[str] | None]:
+    """The run groups of the archives in ``--submissions`` that validate, the refused ones
+    (each also printed to stderr with its reason), and the dataset names to show. With
+    submissions, one ``--dataset`` (a folder or a cached name) is the build the archives
+    are validated against, and the board shows that dataset alone."""
     from benchmark.submission import load_submissions
 
     if args.results:
         raise PedbenchError("--submissions builds the leaderboard from archives and "
                             "--results from a records folder; give one of the two")
+    if args.dataset and len(args.dataset) > 1:
+        raise PedbenchError("--submissions validates the archives against one build: give "
+                            "one --dataset (a dataset folder or cached name), or none for "
+                            "the default world")
+    dataset = None
+    if args.dataset:
+        from benchmark.data.catalog import resolve_dataset
+
+        dataset = resolve_dataset(args.dataset[0], progress=not args.no_progress)
     folder = paths.folder_path(args.submissions, "--submissions")
-    groups, refused = load_submissions(folder)
+    groups, refused = load_submissions(folder, dataset=dataset)
     for entry in refused:
         print(f"pedbench: refused {entry.archive}: {entry.reason}", file=sys.stderr)
     if not groups:
         raise PedbenchError(f"no archive in {folder} passed validation ({len(refused)} "
                             "refused); submit with 'pedbench submit' and check with "
                             "'pedbench validate'")
-    return groups, refused
+    return groups, refused, None if dataset is None else [dataset.name]
 
 
 def cmd_submit(args: argparse.Namespace) -> int:
@@ -710,7 +722,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("leaderboard", help="regenerate Markdown and LaTeX from the records")
     _add_common(p, dataset=False, results=True)
-    p.add_argument("--dataset", action="append", help="only these datasets (repeatable)")
+    p.add_argument("--dataset", action="append", help="only these datasets (repeatable); with "
+                   "--submissions, the one build (folder or cached name) they are checked on")
     p.add_argument("--out", default="leaderboard", help="output folder (default ./leaderboard)")
     p.add_argument("--no-figures", action="store_true",
                    help="skip the PNGs (metrics against horizon, mode-weight reliability)")

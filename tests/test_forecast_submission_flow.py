@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmark import webpage
 from benchmark.cli import main
 from benchmark.data.format import open_dataset
 from benchmark.results import read_record, record_path
@@ -83,9 +84,13 @@ def test_an_example_forecast_file_is_scored_submitted_validated_and_ranked(capsy
     board = tmp_path / "board"
     _with_member(archive, archive.with_name("edited.zip"), member, buffer.getvalue())
     code, _, err = _main(capsys, "leaderboard", "--submissions", str(archive.parent),
-                         "--dataset", str(dataset), "--out", str(board), "--no-figures")
+                         "--dataset", str(dataset), "--out", str(board), "--no-figures",
+                         "--html")
     assert code == 0, err
     table = (board / "LEADERBOARD.md").read_text(encoding="utf-8")
     assert "| mine |" in table and "| cv |" in table
     assert "edited.zip" in table and "edited.zip" in err
+    page = (board / webpage.SITE_FOLDER / webpage.page_name("tiny")).read_text(encoding="utf-8")
+    assert '"source": "forecast file"' in page or '"source":"forecast file"' in page
+    assert '"source": "plugin"' in page or '"source":"plugin"' in page
     assert open_dataset(dataset).fingerprint  # the dataset itself is untouched
