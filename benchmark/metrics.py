@@ -375,7 +375,7 @@ def closest_mode(means_h: NDArray, future_h: NDArray) -> NDArray[np.int64]:
 
 
 @dataclass(frozen=True)
-class Calibration:
+class ReliabilityTable:
     """Reliability table of mode weights; see :func:`mode_calibration`.
 
     Attributes:
@@ -441,7 +441,7 @@ def binned_ece(count: NDArray, weight_sum: NDArray, hit_sum: NDArray) -> NDArray
 
 def mode_calibration(
     weights: NDArray, closest: NDArray, bins: int = CALIBRATION_BINS
-) -> Calibration:
+) -> ReliabilityTable:
     """Reliability of mode weights: every (instance, mode) pair binned by its weight pi_ik
     into ``bins`` equal-width bins over [0, 1], and per bin the mean weight (confidence)
     against the fraction of pairs whose mode is the closest one k°_i (accuracy);
@@ -461,7 +461,8 @@ def mode_calibration(
     hit_sum = np.bincount(index, weights=hit.ravel(), minlength=bins)
     with np.errstate(invalid="ignore", divide="ignore"):
         confidence, accuracy = weight_sum / count, hit_sum / count
-    return Calibration(count, confidence, accuracy, float(binned_ece(count, weight_sum, hit_sum)))
+    return ReliabilityTable(count, confidence, accuracy,
+                            float(binned_ece(count, weight_sum, hit_sum)))
 
 
 # --- metrics of a forecast ---------------------------------------------------------------
