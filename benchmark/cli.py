@@ -661,6 +661,7 @@ def _add_common(p: argparse.ArgumentParser, *, dataset: bool = True, results: bo
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from benchmark.data.eth_ucy import folds as eth_ucy_folds
     from benchmark.data.eth_ucy.folds import SCENES as ETH_UCY_SCENES
     from benchmark.pose import BACKENDS as POSE_BACKENDS
 
@@ -822,11 +823,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--scene", required=True,
                    choices=[*ETH_UCY_SCENES, "all"])
     b.add_argument("--out", required=True, help="dataset folder (with --scene all: a parent)")
-    b.add_argument("--min-pedestrians", type=_whole(1), default=2,
-                   help="complete pedestrians a window needs (Social-GAN: 2; 1 keeps all)")
-    b.add_argument("--frame-step", default=10, type=_frame_step, metavar="N|any",
-                   help="frame-id spacing required inside a track (default 10); 'any' slides "
-                   "over distinct frame ids as Social-GAN does")
+    b.add_argument("--min-pedestrians", type=_whole(1), default=eth_ucy_folds.MIN_PEDESTRIANS,
+                   help="complete pedestrians a window needs (default %(default)s, Social-GAN's; "
+                   "1 keeps all)")
+    b.add_argument("--frame-step", default=eth_ucy_folds.FRAME_STEP, type=_frame_step,
+                   metavar="N|any", help="frame-id spacing required inside a track (default "
+                   "%(default)s); 'any' slides over distinct frame ids as Social-GAN does")
     _add_global_flags(b)
     b.set_defaults(func=cmd_build)
 

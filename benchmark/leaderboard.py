@@ -38,6 +38,7 @@ from benchmark.metrics import (
     TABLE_METRICS,
     MetricInfo,
     mode_calibration,
+    shown_number,
 )
 from benchmark.published import PUBLISHED_ETH_UCY, PublishedEthUcy
 
@@ -212,17 +213,19 @@ def _paired(a: RunGroup, b: RunGroup, metric: str, subset: str, horizon: str) ->
                  not found.ci95[0] <= 0.0 <= found.ci95[1])
 
 
-def _fmt(value: float | None, decimals: int) -> str:
-    return "—" if value is None else f"{value:.{decimals}f}"
-
-
 def _horizon_label(key: str) -> str:
     return f"{float(key):g} s"
 
 
+def _ade_fde(ade: float | None, fde: float | None) -> str:
+    """An ETH/UCY cell, "ADE / FDE" in metres, with the decimals of the ADE metric."""
+    decimals = METRICS["ADE"].decimals
+    return f"{shown_number(ade, decimals)} / {shown_number(fde, decimals)}"
+
+
 def shown(value: float | None, metric: str) -> str:
     """``value`` of ``metric`` (a block's metric or ECE) as every table prints it."""
-    return _fmt(value, metric_info(metric).decimals)
+    return shown_number(value, metric_info(metric).decimals)
 
 
 def horizon_label(key: str) -> str:
@@ -269,7 +272,8 @@ def _cells(t: DatasetTable, block: Block, row: Row, bold: str) -> list[str]:
         if block.horizon is not None and h != block.horizon:
             cells.append("")
         else:
-            cells.append(bold.format(_fmt(value, decimals)) if best else _fmt(value, decimals))
+            text = shown_number(value, decimals)
+            cells.append(bold.format(text) if best else text)
     return cells
 
 
@@ -479,7 +483,7 @@ def _markdown_eth_ucy(t: EthUcyTable) -> list[str]:
              "five scenes, shown only when a predictor has all of them. " + ETH_UCY_NOTE, "",
              "| " + " | ".join(header) + " |", align]
     for row in t.rows:
-        shown = [f"{_fmt(a, 2)} / {_fmt(f, 2)}" for a, f in row.cells]
+        shown = [_ade_fde(a, f) for a, f in row.cells]
         lines.append(f"| {row.predictor} | {row.forecast} | "
                      f"{row.modes if row.modes is not None else '—'} | " + " | ".join(shown) + " |")
     if t.published:
@@ -487,7 +491,7 @@ def _markdown_eth_ucy(t: EthUcyTable) -> list[str]:
                   "produced by pedbench; the Source column says where each row was read):", "",
                   "| " + " | ".join(header + ["Source"]) + " |", align + "---|"]
         for row in t.published:
-            shown = [f"{_fmt(a, 2)} / {_fmt(f, 2)}" for a, f in _published_cells(t, row)]
+            shown = [_ade_fde(a, f) for a, f in _published_cells(t, row)]
             lines.append(f"| {row.model} | {row.forecast} | {row.modes} | " + " | ".join(shown)
                          + f" | {row.source}; {row.checked} |")
     return lines + [""]
@@ -507,7 +511,7 @@ def _latex_eth_ucy(t: EthUcyTable) -> list[str]:
              "\\hline"]
 
     def add(name: str, forecast: str, modes: Any, cells: Sequence) -> None:
-        shown = [f"{_fmt(a, 2)} / {_fmt(f, 2)}".replace("—", "--") for a, f in cells]
+        shown = [_ade_fde(a, f).replace("—", "--") for a, f in cells]
         lines.append(f"{_tex_escape(name)} & {_tex_escape(forecast)} & "
                      f"{modes if modes is not None else '--'} & " + " & ".join(shown) + " \\\\")
 

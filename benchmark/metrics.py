@@ -167,6 +167,12 @@ TABLE_METRICS: tuple[str, ...] = tuple(m for m, i in METRICS.items() if i.table)
 # --- primitives --------------------------------------------------------------------------
 
 
+def shown_number(value: float | None, decimals: int) -> str:
+    """``value`` with ``decimals`` decimals as every table prints it; "—" for a value that
+    is missing or not finite (None in a record)."""
+    return "—" if value is None else f"{value:.{decimals}f}"
+
+
 def distances(means: NDArray, future: NDArray) -> NDArrayF64:
     """Euclidean distance of every predicted mean to the true position.
 

@@ -8,18 +8,14 @@ from tabulate import tabulate
 
 from benchmark.compare import Difference
 from benchmark.data.sets import set_title
-from benchmark.metrics import ECE, METRICS
+from benchmark.metrics import ECE, METRICS, shown_number
 from benchmark.results import Estimate, Record
-
-
-def _value(value: float | None, decimals: int) -> str:
-    return "—" if value is None else f"{value:.{decimals}f}"
 
 
 def _estimate(estimate: Estimate | None, decimals: int, intervals: bool) -> str:
     if estimate is None or estimate.value is None:
         return "—"
-    text = _value(estimate.value, decimals)
+    text = shown_number(estimate.value, decimals)
     lo, hi = estimate.ci95
     if intervals and lo is not None and hi is not None:
         text += f" [{lo:.{decimals}f}, {hi:.{decimals}f}]"
@@ -65,7 +61,7 @@ def _calibration_line(record: Record) -> str:
     horizons = {b.horizon for b in blocks.values() if b}
     if not horizons:
         return ""
-    shown = ", ".join(f"{set_title(s)} {_value(b.ece if b else None, ECE.decimals)}"
+    shown = ", ".join(f"{set_title(s)} {shown_number(b.ece if b else None, ECE.decimals)}"
                       for s, b in blocks.items())
     at = " and ".join(f"{float(h):g} s" for h in sorted(horizons, key=float))
     return f"ECE of the mode weights at {at}: {shown}"

@@ -12,6 +12,10 @@ RATE_HZ = 2.5
 HISTORY_STEPS = 8
 FUTURE_STEPS = 12
 HORIZONS_S = (1.6, 3.2, 4.8)
+#: Windowing defaults: Social-GAN keeps a window with more than one complete pedestrian, and
+#: a track's frame ids step by 10 (one annotation every 0.4 s).
+MIN_PEDESTRIANS = 2
+FRAME_STEP = 10
 
 
 def dataset_name(scene: str) -> str:

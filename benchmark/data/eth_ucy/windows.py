@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmark.data.eth_ucy.folds import FUTURE_STEPS, HISTORY_STEPS
+from benchmark.data.eth_ucy.folds import FRAME_STEP, FUTURE_STEPS, HISTORY_STEPS, MIN_PEDESTRIANS
 from benchmark.data.eth_ucy.reader import Recording
 from benchmark.errors import DatasetError
 from benchmark.protocol import NDArrayI64
@@ -54,8 +54,8 @@ class WindowOptions:
     history_steps: int = HISTORY_STEPS
     future_steps: int = FUTURE_STEPS
     stride: int = 1
-    min_pedestrians: int = 2
-    frame_step: int | None = 10
+    min_pedestrians: int = MIN_PEDESTRIANS
+    frame_step: int | None = FRAME_STEP
 
     def __post_init__(self) -> None:
         for field in ("history_steps", "future_steps", "stride", "min_pedestrians"):
