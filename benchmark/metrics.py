@@ -34,34 +34,19 @@ a sum of squares that stays non-negative and finite for near-singular covariance
 far-tail errors. The mixture is combined with logsumexp over modes, so a zero weight
 (log 0 = -inf) drops its mode without producing NaN.
 
-brier-minFDE and MR follow Argoverse 2's motion-forecasting definitions: the closest mode
-k°_i is the one with the smallest final (step h) error, and MR counts a miss when that
-error exceeds :data:`MISS_THRESHOLD_M`. The field has two other misses: nuScenes
-prediction calls a miss the largest pointwise error over steps 1..h exceeding 2 m, and
-Waymo's open motion dataset splits the error into lateral and longitudinal parts in the
-agent's heading frame, with thresholds that grow with the horizon and shrink at low speed.
-Argoverse 2's is the one kept: it is a function of minFDE's closest mode alone, so MR,
-minFDE and brier-minFDE describe the same mode, and a fixed 2 m needs no heading (a
-standing pedestrian has none).
+brier-minFDE and MR follow Argoverse 2 (the closest mode by final error; a miss when that
+error exceeds :data:`MISS_THRESHOLD_M`); docs/metrics.md says why this miss and not
+nuScenes' or Waymo's.
 
-Mode-weight calibration (multimodal forecasts, K > 1, at one horizon step h, in practice the
-last horizon), with k°_i the closest mode at h as above. Every
-(instance, mode) pair is one prediction "mode k is the closest one" made with confidence
-pi_ik; the N = (instances) x K pairs are put in B equal-width bins over [0, 1] (bin b holds
-b/B <= pi < (b+1)/B, the last one also pi = 1), and per bin b with n_b pairs
+Mode-weight calibration (K > 1, at one horizon step h): each (instance, mode) pair predicts
+"mode k is the closest one" with confidence pi_ik; the pairs go into B equal-width weight
+bins, and per bin b with n_b of the N pairs, conf_b is the mean weight, acc_b how often the
+mode is the closest, and ECE = sum_b (n_b / N) |acc_b - conf_b| (0: a mode given weight 0.3
+is the closest one 30 % of the time).
 
-    conf_b = mean of pi_ik over the pairs in b          (mean weight)
-    acc_b  = mean of [k = k°_i] over the pairs in b     (how often that mode is the closest)
-    ECE    = sum_b (n_b / N) |acc_b - conf_b|
-
-Weights are calibrated when acc_b = conf_b in every bin (ECE = 0): a mode given weight 0.3
-is the closest one 30 % of the time.
-
-Confidence intervals are percentile bootstrap intervals over instances: instances are
-resampled with replacement (a seeded numpy Generator), the metric is re-aggregated on each
-resample (for "rms" metrics: the square root of the resampled mean squared distance) and
-the interval is the (1 - level)/2 and (1 + level)/2 quantiles. A paired comparison applies
-the same resampled instances to both predictors and bootstraps the difference A - B.
+The intervals here resample instances independently (percentile bootstrap, a seeded numpy
+Generator; paired comparisons draw the same instances for both sides); the verdicts'
+two-level bootstrap over seeds and pedestrians is :mod:`benchmark.bootstrap`.
 """
 
 from __future__ import annotations
