@@ -298,7 +298,8 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
 
         written += webpage.write_site(groups, out / webpage.SITE_FOLDER,
                                       datasets=args.dataset or None,
-                                      with_figures=not args.no_figures)
+                                      with_figures=not args.no_figures,
+                                      refused=[(r.archive, r.reason) for r in refused])
     for path in written:
         print(path)
     return 0

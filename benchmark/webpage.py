@@ -71,9 +71,12 @@ def page_name(dataset: str) -> str:
 
 
 def site(groups: Mapping[str, Sequence[RunGroup]], *, first: str = "synthetic",
-         datasets: Sequence[str] | None = None, with_figures: bool = True) -> dict[str, bytes]:
+         datasets: Sequence[str] | None = None, with_figures: bool = True,
+         refused: Sequence[tuple[str, str]] = ()) -> dict[str, bytes]:
     """File name -> bytes of the whole site: :data:`INDEX` and one page per dataset, in the
-    leaderboard's dataset order; raises ResultError as :func:`benchmark.leaderboard.render`."""
+    leaderboard's dataset order; ``refused`` ((archive, reason) of submissions that failed
+    validation) are listed on the index. Raises ResultError as
+    :func:`benchmark.leaderboard.render`."""
     groups = selected(groups, datasets)
     names = order_datasets(list(groups), first)
     pages = {}
@@ -83,7 +86,7 @@ def site(groups: Mapping[str, Sequence[RunGroup]], *, first: str = "synthetic",
         art = _figures(groups[name]) if with_figures else []
         pages[page_name(name)] = _page(data, art, names).encode("utf-8")
         summaries.append(data)
-    return {INDEX: _index(summaries).encode("utf-8"), **pages}
+    return {INDEX: _index(summaries, refused).encode("utf-8"), **pages}
 
 
 def write_site(groups: Mapping[str, Sequence[RunGroup]], out: Path, **kwargs: Any) -> list[Path]:
@@ -327,7 +330,7 @@ def _nav(names: Sequence[str], current: str | None) -> str:
     return '<nav aria-label="Datasets">' + " · ".join(links) + "</nav>\n"
 
 
-def _index(pages: Sequence[Mapping[str, Any]]) -> str:
+def _index(pages: Sequence[Mapping[str, Any]], refused: Sequence[tuple[str, str]] = ()) -> str:
     rows = []
     for data in pages:
         counts = ", ".join(f"{s['title']}: n = {s['n']}" for s in data["sets"])
@@ -342,8 +345,20 @@ def _index(pages: Sequence[Mapping[str, Any]]) -> str:
             "<table>\n<caption>Datasets</caption>\n<thead><tr><th scope=\"col\">Dataset</th>"
             "<th scope=\"col\">Evaluation sets</th><th scope=\"col\">Predictors</th>"
             "<th scope=\"col\">Fingerprint</th></tr></thead>\n<tbody>\n"
-            + "\n".join(rows) + "\n</tbody>\n</table>\n</main>\n")
+            + "\n".join(rows) + "\n</tbody>\n</table>\n" + _refused_section(refused)
+            + "</main>\n")
     return _document("pedbench leaderboard", body)
+
+
+def _refused_section(refused: Sequence[tuple[str, str]]) -> str:
+    """The submissions that did not pass ``pedbench validate``, each with its reason."""
+    if not refused:
+        return ""
+    items = "".join(f"<li><code>{_e(archive)}</code>: {_e(reason)}</li>\n"
+                    for archive, reason in refused)
+    return ("<section aria-labelledby=\"refused\">\n<h2 id=\"refused\">Refused submissions</h2>"
+            "\n<p>These archives did not pass <code>pedbench validate</code> and are not in "
+            f"the tables:</p>\n<ul>\n{items}</ul>\n</section>\n")
 
 
 def _page(data: Mapping[str, Any], art: Sequence[tuple[str, str, bytes]],

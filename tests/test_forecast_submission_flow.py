@@ -90,7 +90,9 @@ def test_an_example_forecast_file_is_scored_submitted_validated_and_ranked(capsy
     table = (board / "LEADERBOARD.md").read_text(encoding="utf-8")
     assert "| mine |" in table and "| cv |" in table
     assert "edited.zip" in table and "edited.zip" in err
-    page = (board / webpage.SITE_FOLDER / webpage.page_name("tiny")).read_text(encoding="utf-8")
+    site = board / webpage.SITE_FOLDER
+    assert "edited.zip" in (site / webpage.INDEX).read_text(encoding="utf-8")
+    page = (site / webpage.page_name("tiny")).read_text(encoding="utf-8")
     assert '"source": "forecast file"' in page or '"source":"forecast file"' in page
     assert '"source": "plugin"' in page or '"source":"plugin"' in page
     assert open_dataset(dataset).fingerprint  # the dataset itself is untouched
