@@ -16,7 +16,7 @@ from benchmark.data.nuscenes import build
 from benchmark.data.nuscenes.crops import crop_windows
 from benchmark.data.synthetic import SynthConfig, generate, read_joints
 from benchmark.errors import DatasetError
-from tests.benchmark.data.test_nuscenes_dataroot import VERSION, write_dataroot
+from tests.benchmark.data.nuscenes.test_tables_dataroot import VERSION, write_dataroot
 
 WORLD = SynthConfig(scenes=2, scene_duration_s=10.0, image_width=320, image_height=180,
                     pedestrians_per_scene=10, seed=5,

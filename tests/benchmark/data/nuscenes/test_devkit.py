@@ -31,7 +31,7 @@ from benchmark.data.nuscenes.geometry import (
 )
 from benchmark.data.nuscenes.inputs import scene_inputs
 from benchmark.data.nuscenes.tables import NuScenesTables
-from tests.benchmark.data.test_nuscenes_dataroot import VERSION, write_dataroot
+from tests.benchmark.data.nuscenes.test_tables_dataroot import VERSION, write_dataroot
 
 devkit = pytest.importorskip("nuscenes.nuscenes")
 geometry_utils = pytest.importorskip("nuscenes.utils.geometry_utils")

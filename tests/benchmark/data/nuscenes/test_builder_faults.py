@@ -22,10 +22,10 @@ from benchmark.data.info import describe
 from benchmark.data.nuscenes import build
 from benchmark.data.nuscenes.tables import NuScenesTables
 from benchmark.errors import DatasetError
-from tests.benchmark.data.test_nuscenes_dataroot import VERSION, write_dataroot
+from tests.benchmark.data.nuscenes.test_tables_dataroot import VERSION, write_dataroot
 from tests.helpers import process_alive
 
-REPO = Path(__file__).resolve().parents[3]
+REPO = Path(__file__).resolve().parents[4]
 
 
 @pytest.fixture(scope="module")

@@ -21,7 +21,7 @@ from benchmark.data.nuscenes.crops import cut_crop
 from benchmark.data.nuscenes.splits import divide_instances, validation_count
 from benchmark.data.subsets import constant_velocity_ade
 from benchmark.errors import DatasetError
-from tests.benchmark.data.test_nuscenes_dataroot import VERSION, write_dataroot
+from tests.benchmark.data.nuscenes.test_tables_dataroot import VERSION, write_dataroot
 
 
 @pytest.fixture(scope="module")

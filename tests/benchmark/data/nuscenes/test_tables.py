@@ -12,7 +12,7 @@ from benchmark.data.nuscenes import jsontable
 from benchmark.data.nuscenes.jsontable import read_table
 from benchmark.data.nuscenes.tables import NuScenesTables
 from benchmark.errors import DatasetError
-from tests.benchmark.data.test_nuscenes_dataroot import VERSION, write_dataroot
+from tests.benchmark.data.nuscenes.test_tables_dataroot import VERSION, write_dataroot
 
 
 @pytest.fixture(scope="module")
