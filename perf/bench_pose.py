@@ -4,8 +4,8 @@ with 1 and 2 interpreter threads, and the bare model's rate in the same run as a
     python perf/bench_pose.py [--crops 256] [--repeats 5] [--size 96]
 
 Crops: pedbench crops (``benchmark.data.nuscenes.crops.cut_crop``) of the hand-picked people
-of the shared test photographs (``../shared/data/people``, ``tests/benchmark/
-test_pose_blazepose.py``) with seeded jittered boxes, cycled to ``--crops``; seeded uniform
+of the shared test photographs (``../shared/data/people``, ``tests/benchmark/pose/
+test_blazepose.py``) with seeded jittered boxes, cycled to ``--crops``; seeded uniform
 noise when the photographs are absent (the rate barely depends on the content: the model's
 input is always 256 x 256). The baseline is the interpreter alone (``invoke`` on batches of
 already-prepared float input, batch size as ``estimate`` uses), so the gap between the two
@@ -32,7 +32,7 @@ sys.path.insert(0, str(REPO))
 
 from benchmark.data.nuscenes.crops import cut_crop  # noqa: E402
 from benchmark.pose import blazepose  # noqa: E402
-from tests.benchmark.test_pose_blazepose import PEOPLE, PEOPLE_DIR  # noqa: E402
+from tests.benchmark.pose.test_blazepose import PEOPLE, PEOPLE_DIR  # noqa: E402
 
 
 def make_crops(count: int, size: int, seed: int = 0) -> tuple[np.ndarray, str]:

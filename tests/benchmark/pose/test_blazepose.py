@@ -17,7 +17,7 @@ import pytest
 from benchmark.data.nuscenes.crops import crop_window, cut_crop
 from benchmark.pose.blazepose import BlazePose, PoseBackendUnavailable
 
-PEOPLE_DIR = Path(__file__).resolve().parents[3] / "shared" / "data" / "people"
+PEOPLE_DIR = Path(__file__).resolve().parents[4] / "shared" / "data" / "people"
 
 # image, whole-body box x0, y0, x1, y1 in image pixels (by hand)
 PEOPLE = [
