@@ -103,8 +103,8 @@ def mixture_loss_terms(output: MixtureOutput, target: Tensor, *, mean_mode: bool
     conditional mean. The cross-entropy alone never puts it there when the future is
     ambiguous: in a left/right fork, straight ahead is never the closest mode, so it gets no
     weight and the top mode is a branch, √2 times worse in RMS
-    (``tests/predictors/test_dipa_modes.py``). With both terms, for one history, the weights
-    minimise mode · E[−log π_k*] + λ · Σ_k π_k e_k, where e_k = E[D_k | history] and
+    (``tests/predictors/models/test_losses_modes.py``). With both terms, for one history, the
+    weights minimise mode · E[−log π_k*] + λ · Σ_k π_k e_k, where e_k = E[D_k | history] and
     λ = expected / (2 E), E being the batch's expected RMS (the gradient of the square root).
     The solution reweights the closest-mode probabilities p_k towards low expected error:
     π_k = p_k / (ν + λ e_k / mode), with ν normalising, and the mean mode takes weight even
