@@ -299,7 +299,8 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
         written += webpage.write_site(groups, out / webpage.SITE_FOLDER,
                                       datasets=args.dataset or None,
                                       with_figures=not args.no_figures,
-                                      refused=[(r.archive, r.reason) for r in refused])
+                                      refused=[(r.archive, r.reason) for r in refused],
+                                      examples=out / webpage.EXAMPLES_FOLDER)
     for path in written:
         print(path)
     return 0

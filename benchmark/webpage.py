@@ -72,18 +72,20 @@ def page_name(dataset: str) -> str:
 
 def site(groups: Mapping[str, Sequence[RunGroup]], *, first: str = "synthetic",
          datasets: Sequence[str] | None = None, with_figures: bool = True,
-         refused: Sequence[tuple[str, str]] = ()) -> dict[str, bytes]:
+         refused: Sequence[tuple[str, str]] = (), examples: Path | None = None
+         ) -> dict[str, bytes]:
     """File name -> bytes of the whole site: :data:`INDEX` and one page per dataset, in the
     leaderboard's dataset order; ``refused`` ((archive, reason) of submissions that failed
-    validation) are listed on the index. Raises ResultError as
-    :func:`benchmark.leaderboard.render`."""
+    validation) are listed on the index. With figures, a dataset's page also shows the
+    ``pedbench show`` figures in ``examples/<dataset>/`` (:func:`show_examples`). Raises
+    ResultError as :func:`benchmark.leaderboard.render`."""
     groups = selected(groups, datasets)
     names = order_datasets(list(groups), first)
     pages = {}
     summaries = []
     for name in names:
         data = page_data(groups[name])
-        art = _figures(groups[name]) if with_figures else []
+        art = _figures(groups[name]) + show_examples(examples, name) if with_figures else []
         pages[page_name(name)] = _page(data, art, names).encode("utf-8")
         summaries.append(data)
     return {INDEX: _index(summaries, refused).encode("utf-8"), **pages}
@@ -292,6 +294,27 @@ def _figures(groups: Sequence[RunGroup]) -> list[tuple[str, str, bytes]]:
                         "mode of a given weight is the closest one (top), and the pairs per "
                         "weight bin (bottom).", "Reliability diagrams of the mode weights "
                         "per evaluation set", drawn.read_bytes()))
+    return out
+
+
+#: ``pedbench show`` figures a page embeds: ``<examples>/<dataset>/<predictor>-<instance>.png``.
+EXAMPLES_FOLDER = "examples"
+
+
+def show_examples(folder: Path | None, dataset: str) -> list[tuple[str, str, bytes]]:
+    """(caption, alt text, PNG bytes) of every ``pedbench show`` figure saved as
+    ``<folder>/<dataset>/<predictor>-<instance>.png``, by file name; none without the
+    folder. The figures are made with the predictors and the dataset, which the records
+    alone do not hold, so they are drawn once and kept beside the leaderboard."""
+    if folder is None or not (Path(folder) / dataset).is_dir():
+        return []
+    out = []
+    for png in sorted((Path(folder) / dataset).glob("*.png")):
+        predictor, _, instance = png.stem.rpartition("-")
+        label = f"{predictor}, instance {instance}" if predictor else png.stem
+        out.append((f"pedbench show: {label}: the history crops and the bird's-eye forecast "
+                    "(modes by weight, 1-σ ellipses at each horizon) against the truth.",
+                    f"History crops and forecast of {label}", png.read_bytes()))
     return out
 
 

@@ -4,6 +4,7 @@ self-contained file per dataset. The browser test is tests/benchmark/test_webpag
 
 from __future__ import annotations
 
+import base64
 import json
 import re
 from html.parser import HTMLParser
@@ -215,3 +216,20 @@ def test_leaderboard_html_writes_the_site_beside_the_tables(run_results, tmp_pat
     assert sorted(p.name for p in (out / "html").iterdir()) == ["index.html", "tiny.html"]
     assert b"<img" not in (out / "html" / "tiny.html").read_bytes()
     assert str(out / "html" / "tiny.html") in capsys.readouterr().out
+
+
+def test_show_figures_beside_the_leaderboard_are_on_the_dataset_page(run_results, tmp_path):
+    """``pedbench show`` figures kept in ``<out>/examples/<dataset>/`` are embedded in that
+    dataset's page with the predictor and instance from the file name."""
+    png = bytes.fromhex("89504e470d0a1a0a") + b"a figure"
+    folder = tmp_path / "examples" / "tiny"
+    folder.mkdir(parents=True)
+    (folder / "cv-17.png").write_bytes(png)
+    shown = webpage.show_examples(tmp_path / "examples", "tiny")
+    assert [(c.split(":")[1].strip(), data) for c, _, data in shown] == [
+        ("cv, instance 17", png)]
+    assert webpage.show_examples(tmp_path / "examples", "other") == []
+    assert webpage.show_examples(None, "tiny") == []
+    groups = load_groups(run_results)
+    page = webpage.site(groups, examples=tmp_path / "examples")["tiny.html"]
+    assert base64.b64encode(png) in page and b"cv, instance 17" in page
