@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -22,6 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmark import compare  # noqa: E402
 from benchmark.results import read_record, read_table, record_path, write_record  # noqa: E402
+from perf.timing import timed  # noqa: E402
 
 
 def seeded_copy(records: Path, dataset: str, names: list[str], seeds: int, out: Path) -> None:
@@ -32,15 +32,6 @@ def seeded_copy(records: Path, dataset: str, names: list[str], seeds: int, out: 
         for seed in range(seeds):
             write_record(record_path(out, dataset, name, seed), replace(record, seed=seed),
                          table)
-
-
-def timed(fn, repeats: int) -> tuple[float, object]:
-    best, result = float("inf"), None
-    for _ in range(repeats):
-        began = time.perf_counter()
-        result = fn()
-        best = min(best, time.perf_counter() - began)
-    return best, result
 
 
 def main() -> None:

@@ -27,7 +27,6 @@ import contextlib
 import io
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -50,6 +49,7 @@ from benchmark.results import (  # noqa: E402
     record_path,
     write_record,
 )
+from perf.timing import timed  # noqa: E402
 
 GAINS = np.array([0.5, 0.75, 1.0, 1.25, 1.5])
 WEIGHTS = np.array([0.1, 0.2, 0.4, 0.2, 0.1])
@@ -69,15 +69,6 @@ class FiveModes:
         cov = np.zeros((*means.shape, 2))
         cov[..., 0, 0] = cov[..., 1, 1] = 0.01 + 0.1 * t
         return Forecast(means, cov, np.tile(WEIGHTS, (history.batch_size, 1)))
-
-
-def timed(fn, repeats: int) -> tuple[float, object]:
-    best, result = float("inf"), None
-    for _ in range(repeats):
-        began = time.perf_counter()
-        result = fn()
-        best = min(best, time.perf_counter() - began)
-    return best, result
 
 
 def main() -> None:

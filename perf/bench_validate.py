@@ -15,13 +15,13 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmark import submission  # noqa: E402
 from perf.bench_compare import seeded_copy  # noqa: E402
+from perf.timing import timed  # noqa: E402
 
 
 def main() -> None:
@@ -36,11 +36,7 @@ def main() -> None:
         results, archive = Path(tmp) / "results", Path(tmp) / "submission.zip"
         seeded_copy(args.records, args.dataset, [args.predictor], args.seeds, results)
         submission.submit(results, args.dataset, args.predictor, archive)
-        best = float("inf")
-        for _ in range(args.repeats):
-            began = time.perf_counter()
-            found = submission.validate(archive)
-            best = min(best, time.perf_counter() - began)
+        best, found = timed(lambda: submission.validate(archive), args.repeats)
         size = archive.stat().st_size
     print(f"{args.predictor}, {len(found.group.seeds)} seeds, "
           f"{found.group.record.full.n} instances in full, archive {size / 2**20:.1f} MB, "
