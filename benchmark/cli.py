@@ -933,8 +933,11 @@ def _watch_interrupts():
     import threading
 
     _SIGINTS.clear()
+    handler = signal.getsignal(signal.SIGINT)
+    if handler == signal.SIG_IGN:  # no SIGINT can arrive (e.g. a background job)
+        return lambda: False
     if threading.current_thread() is not threading.main_thread() or \
-            signal.getsignal(signal.SIGINT) not in (signal.default_int_handler, _note_interrupt):
+            handler not in (signal.default_int_handler, _note_interrupt):
         return lambda: True  # someone else handles SIGINT: trust every KeyboardInterrupt
     signal.signal(signal.SIGINT, _note_interrupt)
     return lambda: bool(_SIGINTS)

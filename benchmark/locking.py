@@ -11,9 +11,25 @@ from __future__ import annotations
 
 import fcntl
 import os
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+
+#: How long a waiter reads a held lock file for its holder's id: the holder writes it just
+#: after it gets the lock, so an empty file means that moment has not passed yet.
+HOLDER_WAIT_S = 1.0
+
+
+def _holder(handle) -> str:
+    """The process id written in a held lock file, or "?" if none appears in time."""
+    deadline = time.monotonic() + HOLDER_WAIT_S
+    while True:
+        handle.seek(0)
+        holder = handle.read().strip()
+        if holder or time.monotonic() > deadline:
+            return holder or "?"
+        time.sleep(0.01)
 
 
 @contextmanager
@@ -32,8 +48,7 @@ def hold(path: Path, *, busy: Callable[[str], None] | None = None) -> Iterator[N
             except BlockingIOError:
                 if busy is not None and not told:
                     told = True
-                    handle.seek(0)
-                    busy(handle.read().strip() or "?")
+                    busy(_holder(handle))
                 fcntl.flock(handle, fcntl.LOCK_EX)
             if os.stat(path).st_ino == os.fstat(handle.fileno()).st_ino:
                 break  # the file locked is still the lock file: the holder did not remove it

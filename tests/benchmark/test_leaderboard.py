@@ -183,7 +183,9 @@ def test_blocks_follow_table_one_and_bold_only_what_a_verdict_supports():
     # dipa and app_net tie at 0.08 at 2 s: no verdict between them, no bold
     assert [r.best[1] for r in minade.rows] == [False, False, False]
     nll = next(b for b in table.blocks if b.metric == "NLL")
-    assert [r.values[2] for r in nll.rows] == pytest.approx([0.64, None, 0.58], rel=STORED_REL)
+    values = [r.values[2] for r in nll.rows]
+    assert values[1] is None
+    assert [values[0], values[2]] == pytest.approx([0.64, 0.58], rel=STORED_REL)
 
 
 def test_every_row_states_its_k_and_mr_shows_its_own_decimals():
