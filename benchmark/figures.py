@@ -42,6 +42,7 @@ from matplotlib.patches import Ellipse
 from matplotlib.ticker import NullFormatter
 from numpy.typing import NDArray
 
+from benchmark.data.sets import FULL, MOTION_CHANGES
 from benchmark.leaderboard import set_title
 from benchmark.metrics import METRICS, UNIMODAL_STAND_INS
 from benchmark.protocol import Forecast, History
@@ -59,7 +60,7 @@ PANEL_COLUMNS = 3
 #: Size of one reliability column (diagram above, counts below), inches.
 RELIABILITY_PANEL_IN = (4.0, 4.6)
 PAST, FUTURE, MODE = "tab:green", "tab:red", "tab:blue"
-SET_STYLES = {"full": "-", "motion_changes": "--"}
+SET_STYLES = {FULL: "-", MOTION_CHANGES: "--"}
 #: Line styles of further evaluation sets, in name order (repeated when they run out).
 EXTRA_SET_STYLES = (":", "-.", (0, (5, 1, 1, 1, 1, 1)), (0, (1, 3)))
 

@@ -32,7 +32,7 @@ import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
 from benchmark import paths
-from benchmark.data.sets import EVALUATION_SETS, ordered_sets
+from benchmark.data.sets import EVALUATION_SETS, FULL, ordered_sets
 from benchmark.errors import ResultError
 from benchmark.fileio import write_bytes_atomic, write_json_atomic
 
@@ -455,7 +455,7 @@ class Record:
 
     @property
     def full(self) -> Evaluation:
-        return self.evaluations["full"]
+        return self.evaluations[FULL]
 
     @property
     def is_unimodal(self) -> bool:
@@ -766,9 +766,9 @@ def read_table(path: Path, record: Record) -> InstanceTable:
                               "value/<metric>/<horizon> or weight/<k>; re-run the predictor")
     ordered = {}
     for name in record.evaluations:
-        rows = None if name == "full" else sets.get(name)
+        rows = None if name == FULL else sets.get(name)
         size = len(ids) if rows is None else len(rows)
-        if name != "full" and rows is None or size != record.evaluations[name].n:
+        if name != FULL and rows is None or size != record.evaluations[name].n:
             raise ResultError(f"{target}: evaluation set {name!r} does not hold the "
                               f"{record.evaluations[name].n} instances {Path(path).name} "
                               "counts; re-run the predictor")

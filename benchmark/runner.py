@@ -25,6 +25,7 @@ from benchmark import __version__, estimates, metrics, paths, registry
 from benchmark.checkpoints import CheckpointState, ensure_trained
 from benchmark.data.catalog import resolve_dataset
 from benchmark.data.format import Dataset, Split
+from benchmark.data.sets import FULL
 from benchmark.errors import PedbenchError
 from benchmark.protocol import Forecast, is_trainable, requirements, validate_forecast
 from benchmark.results import (
@@ -263,7 +264,7 @@ def run(cfg: RunConfig, dataset: Dataset | None = None) -> RunOutcome:
     predict_s = scores.predict_s
     table = instance_table(scores, dataset)
     by_set = evaluations(table, dataset)
-    n = by_set["full"].n
+    n = by_set[FULL].n
     record = Record(
         predictor=PredictorEntry(
             name=plugin.name,

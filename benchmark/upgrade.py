@@ -25,6 +25,7 @@ import numpy as np
 
 from benchmark import estimates
 from benchmark.data.format import Dataset
+from benchmark.data.sets import FULL
 from benchmark.errors import ResultError
 from benchmark.results import (
     SCHEMA_VERSION,
@@ -99,7 +100,7 @@ def _from_schema_1(path: Path, data: dict, npz: Path,
     record = _current(path, data)
     split = dataset.split("test")
     ids = split.instance_ids
-    full_ids, full_values = old["full"]
+    full_ids, full_values = old[FULL]
     if not np.array_equal(full_ids, ids):
         raise ResultError(f"{path}: its instances are not the test split of {dataset.path}; "
                           "re-run the predictor")
@@ -121,7 +122,7 @@ def _from_schema_2(path: Path, data: dict, npz: Path) -> tuple[InstanceTable, Re
     except KeyError as exc:
         raise ResultError(f"{npz}: has no {exc} array; re-run the predictor") from None
     weights, closest = arrays.pop("weights", None), arrays.pop("closest", None)
-    sets: dict[str, np.ndarray | None] = {"full": None}
+    sets: dict[str, np.ndarray | None] = {FULL: None}
     values: dict[str, dict[str, np.ndarray]] = {}
     for key, array in arrays.items():
         kind, _, name = key.partition("/")
