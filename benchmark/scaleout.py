@@ -317,7 +317,7 @@ def _check_scheduler(distributed: Any, address: str, timeout_s: float) -> None:
 
 #: Dask starts its workers with ``MALLOC_TRIM_THRESHOLD_=65536``, which turns off glibc's
 #: adaptive mmap threshold: every decoded camera image (0.7 MB at 640 x 360) is then mapped
-#: and unmapped afresh, about twice the system time per image (perf/RESULTS.md#scale-out).
+#: and unmapped afresh, about twice the system time per image (``perf/bench_scaleout.py``).
 #: A build's workers allocate the same sizes over and over, which the adaptive threshold
 #: serves from the heap.
 _LOCAL_CONFIG = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}

@@ -218,7 +218,7 @@ class AppNet(AppearancePredictor):
 
     def predict_threads(self, history: History) -> int:
         """One thread for a single instance, whose few crops are too small a batch for a
-        second thread to pay (perf/RESULTS.md, ``perf/bench_app_net.py``); ``threads``
+        second thread to pay (``perf/bench_app_net.py`` measures it); ``threads``
         otherwise."""
         return 1 if len(history.positions) <= 1 else self.threads
 

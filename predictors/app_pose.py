@@ -61,7 +61,8 @@ class AppPose(AppearancePredictor):
     Args:
         device: torch device; default CUDA when available, else CPU.
         threads: torch CPU threads (default: every core, which trains an epoch faster
-            than one, perf/RESULTS.md; pass 1 when another job shares the machine).
+            than one, ``perf/bench_epoch_threads.py``; pass 1 when another job shares the
+            machine).
         **options: fields of :class:`predictors.models.backbone.DiPAConfig` (defaults
             changed as in :data:`APP_POSE_DEFAULTS`) and
             :class:`predictors.models.appearance.AppearanceOptions` (e.g. ``views=false``).

@@ -67,7 +67,7 @@ class DiPA(CheckpointedModel):
         threads: torch CPU threads while fitting and predicting (default 1: every operation
             of this small network is too short for a parallel region to pay off, and on a
             shared machine a second thread that waits for a core stalls the others;
-            perf/RESULTS.md). Not part of :attr:`config`.
+            ``perf/bench_epoch_threads.py``). Not part of :attr:`config`.
         **options: fields of :class:`DiPAConfig` (e.g. ``epochs=3``).
     """
 

@@ -229,7 +229,8 @@ def distinct_crops(crops: np.ndarray) -> tuple[np.ndarray, NDArrayI64]:
     evenly spaced sample of their bytes, each group checked byte for byte against its first
     member, and only the groups' first members sorted whole; where a check fails the whole
     crops are sorted. Either way the result is that of sorting the whole crops; the grouping
-    makes ``app_net`` predict a stride-1 split about twice as fast (perf/RESULTS.md)."""
+    makes ``app_net`` predict a stride-1 split about twice as fast
+    (``perf/bench_app_net.py``)."""
     b, h = crops.shape[:2]
     flat = np.ascontiguousarray(crops).reshape(b * h, math.prod(crops.shape[2:]))
     step = max(1, flat.shape[1] // _SAMPLED_BYTES)

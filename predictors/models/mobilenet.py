@@ -107,7 +107,7 @@ class _SmallMapDepthwise(torch.autograd.Function):
     weight gradient of a depthwise convolution whose kernel overhangs the whole map
     (MobileNetV3's 5x5 kernels on the 3x3 and 2x2 maps of a small crop) is tens of times
     slower than its input gradient; one product and sum per kernel tap, forward included,
-    is several times faster than it (perf/RESULTS.md, ``perf/bench_depthwise.py``)."""
+    is several times faster than it (``perf/bench_depthwise.py`` measures it)."""
 
     @staticmethod
     def forward(ctx, x: Tensor, weight: Tensor, stride: int, padding: int  # type: ignore[override]
