@@ -38,7 +38,8 @@ MARKDOWN, LATEX, FIGURE, JSON = "LEAK.md", "leak.tex", "leak.png", "answer.json"
 
 @dataclass(frozen=True)
 class Cell:
-    """One paired difference: mean over seeds, seed 0's interval, the seeds' range, n."""
+    """One paired difference: mean over seeds, its interval over seeds and pedestrians, the
+    seeds' range (None with one seed), n."""
 
     difference: float
     ci95: tuple[float, float]
