@@ -149,8 +149,8 @@ class AppNet(AppearancePredictor):
 
     Args:
         device: torch device; default CUDA when available, else CPU.
-        threads: torch CPU threads (default: every core; the CNN's convolutions are large
-            enough to use them).
+        threads: torch CPU threads (default: torch's own setting, every core unless the
+            process limited it; the CNN's convolutions are large enough to use them).
         **options: fields of :class:`predictors.models.backbone.DiPAConfig` (defaults
             changed as in :data:`APP_NET_DEFAULTS`) and :class:`AppNetOptions`.
     """

@@ -60,9 +60,9 @@ class AppPose(AppearancePredictor):
 
     Args:
         device: torch device; default CUDA when available, else CPU.
-        threads: torch CPU threads (default: every core, which trains an epoch faster
-            than one, ``perf/bench_epoch_threads.py``; pass 1 when another job shares the
-            machine).
+        threads: torch CPU threads (default: torch's own setting, every core unless the
+            process limited it; every core trains an epoch faster than one,
+            ``perf/bench_epoch_threads.py``; pass 1 when another job shares the machine).
         **options: fields of :class:`predictors.models.backbone.DiPAConfig` (defaults
             changed as in :data:`APP_POSE_DEFAULTS`) and
             :class:`predictors.models.appearance.AppearanceOptions` (e.g. ``views=false``).

@@ -20,7 +20,6 @@ position relative to the pedestrian at t0 divided by :data:`VIEW_DISTANCE_SCALE_
 from __future__ import annotations
 
 import hashlib
-import os
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any
@@ -213,9 +212,11 @@ class AppearancePredictor(CheckpointedModel):
 
     def __init__(self, *, device: str | None = None, threads: int | None = None,
                  **options: Any) -> None:
-        """``threads``: torch CPU threads (default: every core)."""
+        """``threads``: torch CPU threads (default: torch's setting when the predictor is
+        made, which is every core unless the process limited it, as a worker of a pool that
+        runs one job per core does: taking every core there oversubscribes them)."""
         options = {**self.option_defaults, **options}
-        threads = threads or os.cpu_count() or 1
+        threads = threads or torch.get_num_threads()
         self.settings, self.options = split_options(options, self.options_type, self.name)
         self.config: dict[str, Any] = {**asdict(self.settings), **asdict(self.options)}
         self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))

@@ -5,7 +5,6 @@ that an interrupted app_net training resumes to the same weights."""
 from __future__ import annotations
 
 import functools
-import os
 from pathlib import Path
 
 import numpy as np
@@ -369,7 +368,19 @@ def test_app_pose_defaults_differ_from_dipa_only_in_patience_and_threads() -> No
     ours, dipa = AppPose(), DiPA()
     assert ours.settings.patience == 10 and dipa.settings.patience == 20
     assert AppPose(patience=20).settings == dipa.settings
-    assert ours.threads == (os.cpu_count() or 1) and dipa.threads == 1
+    assert ours.threads == torch.get_num_threads() and dipa.threads == 1
+
+
+def test_appearance_predictors_take_the_process_thread_limit() -> None:
+    """A worker that limits torch to one thread (one job per core) gets one-thread models;
+    two threads per job there oversubscribe the cores."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        assert AppPose().threads == 1 and AppNet().threads == 1
+        assert AppPose(threads=2).threads == 2
+    finally:
+        torch.set_num_threads(previous)
 
 
 def test_options_are_checked() -> None:
