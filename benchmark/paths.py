@@ -114,8 +114,12 @@ def folder_path(value: str | Path, what: str) -> Path:
 
 def file_path(value: str | Path, what: str) -> Path:
     """``value`` as the path of a file to write, refused when it names a folder or lies under
-    a file."""
+    a file. A symbolic link is written through: the path returned is the file it leads to,
+    so the link stays; a link that leads nowhere (a loop, a missing target) or out of the
+    folder that holds it is refused."""
     path = Path(value).expanduser()
+    if path.is_symlink():
+        return _link_target(path, value, what)
     if path.is_dir():
         raise PedbenchError(f"{what} {value} is a folder; name the file to write, "
                             f"e.g. {path / 'figure.png'}")
@@ -124,6 +128,22 @@ def file_path(value: str | Path, what: str) -> Path:
         raise PedbenchError(f"{what} {value} lies under {nearest}, which is a file, not a "
                             "folder")
     return path
+
+
+def _link_target(link: Path, value: str | Path, what: str) -> Path:
+    """The file the symbolic link ``link`` (given as ``value``) leads to, once proven to lie
+    in the folder that holds the link and not to be a folder."""
+    try:
+        target = link.resolve(strict=True)
+    except (OSError, RuntimeError):  # RuntimeError: a symlink loop
+        raise PedbenchError(f"{what} {value} is a symbolic link that leads nowhere (a link "
+                            "loop or a missing target); remove or fix the link, or name "
+                            "another file") from None
+    inside(link.parent, link, what)
+    if target.is_dir():
+        raise PedbenchError(f"{what} {value} is a link to the folder {target}; name the file "
+                            f"to write, e.g. {link / 'figure.png'}")
+    return target
 
 
 def _nearest_existing(path: Path, what: str) -> Path:

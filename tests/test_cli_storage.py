@@ -110,3 +110,15 @@ def test_a_link_loop_under_results_or_out_is_one_sentence(capsys, dataset, tmp_p
     assert err.count("\n") == 1 and "Traceback" not in err
     assert f"{loop} is a symbolic link that leads nowhere (a link loop or a missing target)" \
         in err
+
+
+def test_a_link_loop_as_the_figure_to_write_is_one_sentence(capsys, dataset, tmp_path):
+    loop = tmp_path / "loop"
+    loop.symlink_to(loop)
+    assert main(["--no-progress", "show", "--predictor", "cv", "--instance", "0",
+                 "--dataset", str(dataset), "--out", str(loop)]) == 1
+    err = capsys.readouterr().err
+    assert err == (f"pedbench: error: --out {loop} is a symbolic link that leads nowhere (a "
+                   "link loop or a missing target); remove or fix the link, or name another "
+                   "file\n")
+    assert loop.is_symlink()

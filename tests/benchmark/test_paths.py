@@ -99,3 +99,41 @@ def test_inside_names_a_symlink_loop_in_one_sentence(tmp_path):
     (tmp_path / "b").symlink_to(tmp_path / "a")
     with pytest.raises(PedbenchError, match=r"^record .*a/x cannot be resolved \(.*loop"):
         paths.inside(tmp_path, tmp_path / "a" / "x", "record")
+
+
+def _link(tmp_path, kind):
+    """A link ``out.png`` in ``tmp_path/figures`` of ``kind``: a loop, to nothing, to a file
+    outside its folder, to a folder."""
+    folder, elsewhere = tmp_path / "figures", tmp_path / "elsewhere"
+    folder.mkdir()
+    elsewhere.mkdir()
+    link = folder / "out.png"
+    target = {"loop": link, "missing": folder / "gone.png",
+              "outside": elsewhere / "theirs.png", "folder": folder / "sub"}[kind]
+    if kind == "outside":
+        target.write_bytes(b"theirs")
+    if kind == "folder":
+        target.mkdir()
+    link.symlink_to(target)
+    return link
+
+
+@pytest.mark.parametrize("kind, message", [
+    ("loop", r"^--out .*out\.png is a symbolic link that leads nowhere \(a link loop or a "
+             r"missing target\); remove or fix the link"),
+    ("missing", r"^--out .*out\.png is a symbolic link that leads nowhere"),
+    ("outside", r"^--out .*out\.png lies outside .*figures \(it resolves to .*theirs\.png\); "
+                r"pedbench writes only inside that folder"),
+    ("folder", r"^--out .*out\.png is a link to the folder .*sub; name the file to write"),
+])
+def test_a_file_path_that_is_a_bad_link_is_one_sentence(tmp_path, kind, message):
+    link = _link(tmp_path, kind)
+    with pytest.raises(PedbenchError, match=message):
+        paths.file_path(link, "--out")
+    assert link.is_symlink()
+
+
+def test_a_file_path_that_is_a_link_in_its_folder_is_written_through(tmp_path):
+    (tmp_path / "mine.png").write_bytes(b"old")
+    (tmp_path / "out.png").symlink_to("mine.png")
+    assert paths.file_path(tmp_path / "out.png", "--out") == tmp_path.resolve() / "mine.png"
