@@ -46,7 +46,8 @@ from typing import Any
 
 from benchmark.errors import SchedulerError
 
-__all__ = ["LOCAL", "check_workers", "open_executor", "slots", "worker_count", "worker_death"]
+__all__ = ["LOCAL", "check_scheduler", "check_workers", "open_executor", "slots", "worker_count",
+           "worker_death"]
 
 #: The ``scheduler`` value that starts a Dask cluster on this machine.
 LOCAL = "local"
@@ -90,6 +91,19 @@ def open_executor(scheduler: str | None, workers: int, *,
             executor.shutdown(wait=False)  # cancels what has not finished
             raise
         executor.shutdown(wait=True)
+
+
+def check_scheduler(scheduler: str | None) -> None:
+    """Refuse, before any work, a ``scheduler`` that :func:`open_executor` would refuse:
+    Dask not installed, a value that is not an address, or an address where no Dask
+    scheduler answers within :func:`connect_timeout_s` seconds. None and ``"local"`` need
+    only Dask (a ``LocalCluster`` is started when the executor opens)."""
+    if scheduler is None:
+        return
+    distributed = _distributed()
+    _check_address(scheduler)
+    if scheduler != LOCAL:
+        _check_scheduler(distributed, scheduler, connect_timeout_s())
 
 
 def check_workers(workers: object) -> None:
@@ -236,9 +250,7 @@ def _dask_client(scheduler: str, workers: int) -> Iterator[Any]:
     """A client of the cluster at ``scheduler``, or of a new ``LocalCluster``; both closed on
     exit."""
     distributed = _distributed()
-    if not isinstance(scheduler, str) or not scheduler.strip():
-        raise SchedulerError(f"--scheduler must be 'local' or a Dask scheduler address such "
-                             f"as tcp://host:8786, got {scheduler!r}")
+    _check_address(scheduler)
     if scheduler == LOCAL:
         # Ctrl-C is this process's to handle: the cluster's processes inherit it ignored (so
         # it is ignored here too for the second or so that they take to start).
@@ -268,6 +280,12 @@ def _dask_client(scheduler: str, workers: int) -> Iterator[Any]:
                              f"({exc}); start one (dask scheduler) or check the address") from None
     with client:
         yield client
+
+
+def _check_address(scheduler: object) -> None:
+    if not isinstance(scheduler, str) or not scheduler.strip():
+        raise SchedulerError(f"--scheduler must be 'local' or a Dask scheduler address such "
+                             f"as tcp://host:8786, got {scheduler!r}")
 
 
 def connect_timeout_s() -> float:

@@ -224,11 +224,12 @@ def run(plan: LeakPlan, *, scheduler: str | None = None, workers: int = 1,
         progress: bool = True, run_task: Callable[[VariantTask], dict] = run_variant) -> Path:
     """Run (or resume) the experiment of ``plan``; returns the answer's Markdown file."""
     from benchmark.experiments import answer
-    from benchmark.scaleout import open_executor
+    from benchmark.scaleout import check_scheduler, open_executor
 
     if scheduler is not None and importlib.util.find_spec("distributed") is None:
         raise SchedulerError("--scheduler needs Dask, which is not installed; install "
                              "pedbench[dask] (pip install 'pedbench[dask]')")
+    check_scheduler(scheduler)  # an unreachable cluster is refused before the world renders
     claim(plan)
     timings = Timings(plan.out / "timings.json")
     began = time.perf_counter()

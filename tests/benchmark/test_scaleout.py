@@ -24,7 +24,7 @@ from benchmark.data.nuscenes import build
 from benchmark.data.nuscenes import builder as build_module
 from benchmark.data.synthetic import SynthConfig, generate
 from benchmark.errors import DatasetError, SchedulerError
-from tests.helpers import process_alive
+from tests.helpers import not_a_dask_scheduler, process_alive
 
 #: Three scenes, so a two-worker build has a scene left to start when one worker dies.
 WORLD = SynthConfig(scenes=3, scene_duration_s=6.0, image_width=320, image_height=180,
@@ -199,46 +199,6 @@ def test_an_unreachable_scheduler_is_one_sentence_before_any_work(root, tmp_path
     assert sorted(p.name for p in tmp_path.iterdir()) == []
 
 
-@contextmanager
-def _not_dask(kind: str) -> Iterator[str]:
-    """The address of a service on 127.0.0.1 that is not a Dask scheduler: an HTTP server
-    (it waits for a request line that never comes) or one that answers every connection
-    with an HTTP error at once."""
-    import http.server
-    import socket
-    import threading
-
-    class Quiet(http.server.BaseHTTPRequestHandler):
-        def log_message(self, *args) -> None:  # the test reads pedbench's stderr
-            pass
-
-    if kind == "http":
-        server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Quiet)
-        threading.Thread(target=server.serve_forever, daemon=True).start()
-        try:
-            yield f"tcp://127.0.0.1:{server.server_address[1]}"
-        finally:
-            server.shutdown()
-            server.server_close()
-        return
-    listener = socket.create_server(("127.0.0.1", 0))
-
-    def answer() -> None:
-        while True:
-            try:
-                connection, _ = listener.accept()
-            except OSError:
-                return
-            connection.sendall(b"HTTP/1.1 400 Bad Request\r\n\r\n")
-            connection.close()
-
-    threading.Thread(target=answer, daemon=True).start()
-    try:
-        yield f"tcp://127.0.0.1:{listener.getsockname()[1]}"
-    finally:
-        listener.close()
-
-
 @pytest.mark.parametrize("kind, message", [
     ("http", r"no Dask scheduler answered at --scheduler tcp://127\.0\.0\.1:\d+ within 1 s; "
              r"start one \(dask scheduler\), check the address and port, or raise "
@@ -253,7 +213,7 @@ def test_a_service_that_is_not_dask_is_one_sentence_within_the_timeout(monkeypat
     pytest.importorskip("distributed", reason=NO_DASK)
     monkeypatch.setenv(scaleout.TIMEOUT_ENV, "1")
     started = time.monotonic()
-    with _not_dask(kind) as address, pytest.raises(SchedulerError, match=message), \
+    with not_a_dask_scheduler(kind) as address, pytest.raises(SchedulerError, match=message), \
             scaleout.open_executor(address, 1):
         pass
     assert time.monotonic() - started < 10
@@ -264,7 +224,7 @@ def test_a_build_on_an_http_server_is_one_sentence_before_any_work(root, tmp_pat
     pytest.importorskip("distributed", reason=NO_DASK)
     monkeypatch.setenv(scaleout.TIMEOUT_ENV, "1")
     out = tmp_path / "ds"
-    with _not_dask("http") as address:
+    with not_a_dask_scheduler("http") as address:
         code = main(["--no-progress", "build", "nuscenes", "--dataroot", str(root),
                      "--version", WORLD.version, "--out", str(out), "--scheduler", address])
     err = capsys.readouterr().err

@@ -23,6 +23,7 @@ from benchmark.errors import PedbenchError
 from benchmark.experiments import leak, leak_measure
 from benchmark.experiments.leak_plan import make_plan
 from benchmark.results import read_record
+from tests.helpers import not_a_dask_scheduler
 
 TINY = SynthConfig(scenes=2, scene_duration_s=6.0, image_width=160, image_height=90,
                    pedestrians_per_scene=3)
@@ -333,6 +334,25 @@ def test_a_missing_dask_is_one_sentence_before_any_work(tmp_path, monkeypatch) -
     with pytest.raises(PedbenchError, match=r"needs Dask.*pedbench\[dask\]"):
         leak.run(plan, scheduler="tcp://127.0.0.1:1", progress=False)
     assert not plan.out.exists()
+
+
+
+def test_a_scheduler_that_is_not_dask_is_one_sentence_before_any_work(tmp_path, capsys,
+                                                                      monkeypatch) -> None:
+    pytest.importorskip("distributed", reason="the Dask path needs pedbench[dask]")
+    from benchmark import scaleout
+
+    monkeypatch.setenv(scaleout.TIMEOUT_ENV, "1")
+    out = tmp_path / "exp"
+    with not_a_dask_scheduler("http") as address:
+        code = main(["--no-progress", "experiment", "leak", "--out", str(out), "--scenes", "1",
+                     "--scheduler", address])
+    err = capsys.readouterr().err
+    assert code == 1 and err == (f"pedbench: error: no Dask scheduler answered at --scheduler "
+                                 f"{address} within 1 s; start one (dask scheduler), check "
+                                 "the address and port, or raise "
+                                 "PEDBENCH_SCHEDULER_TIMEOUT_S\n"), err
+    assert not out.exists()  # nothing rendered
 
 
 # --- a real nuScenes dataroot: the anchor axis only -------------------------------------------
