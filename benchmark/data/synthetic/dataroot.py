@@ -147,6 +147,24 @@ def check_target(out: Path, config: SynthConfig) -> bool:
     return False
 
 
+def written_files(dataroot: Path, version: str) -> list[str]:
+    """The files (relative POSIX paths) :func:`generate` writes in ``dataroot``, read from the
+    dataroot's layout: the tables and extras of ``<version>/`` and every image its
+    ``sample_data`` and ``map`` tables name (a missing or unreadable table names none). Any
+    other file there was not written by pedbench."""
+    files = [f"{version}/{name}" for name in (*(f"{table}.json" for table in TABLES),
+                                              BEHAVIOUR_FILE, JOINTS_FILE, CONFIG_FILE)]
+    for table in ("sample_data", "map"):
+        try:
+            rows = json.loads((Path(dataroot) / version / f"{table}.json").read_text("utf-8"))
+        except (OSError, ValueError):
+            continue
+        if isinstance(rows, list):
+            files += [row["filename"] for row in rows
+                      if isinstance(row, dict) and isinstance(row.get("filename"), str)]
+    return files
+
+
 def _render_scenes(partial: Path, config: SynthConfig, names: list[tuple[str, str]],
                    workers: int, progress: bool) -> None:
     todo = [i for i in range(len(names)) if not _scene_files(partial, i)[0].is_file()]

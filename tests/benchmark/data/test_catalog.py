@@ -117,3 +117,36 @@ def test_a_link_out_of_the_datasets_folder_is_never_replaced(fake_default_build,
                                             r"datasets \(it resolves to .*users-data\)"):
         catalog.resolve_dataset(None, progress=False)
     assert (users / "manifest.json").is_file() and fake_default_build == []
+
+
+def _old_dataroot(files: dict[str, str]):
+    """A default dataroot of another pedbench version holding ``files`` (path -> text)."""
+    version = synthetic.DEFAULT_CONFIG.version
+    root = paths.dataroots_dir() / "synthetic"
+    layout = {f"{version}/synthetic_config.json": '{"old": true}',
+              f"{version}/sample_data.json": json.dumps([{"filename": "samples/CAM/a.jpg"}]),
+              f"{version}/map.json": json.dumps([{"filename": "maps/m.png"}]),
+              "samples/CAM/a.jpg": "jpg", "maps/m.png": "png", **files}
+    for rel, text in layout.items():
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_text(text)
+    return root
+
+
+def test_an_old_default_dataroot_holding_a_users_file_is_refused_naming_it(fake_default_build,
+                                                                           capsys):
+    root = _old_dataroot({"NOTES.txt": "mine", "samples/CAM/b.jpg": "theirs"})
+    with pytest.raises(DatasetError, match=r"^default dataroot .*synthetic holds 2 file\(s\) "
+                                           r"pedbench did not write there \(NOTES\.txt, "
+                                           r"samples/CAM/b\.jpg\); replacing the folder would "
+                                           r"delete them"):
+        catalog.resolve_dataset(None, progress=False)
+    assert (root / "NOTES.txt").read_text() == "mine" and fake_default_build == []
+    assert capsys.readouterr().err == ""  # refused before the notice of work
+
+
+def test_an_old_default_dataroot_of_pedbench_files_only_is_regenerated(fake_default_build):
+    root = _old_dataroot({})
+    catalog.resolve_dataset(None, progress=False)
+    assert [kind for kind, _ in fake_default_build] == ["generate", "build"]
+    assert not (root / "maps").exists()

@@ -124,3 +124,17 @@ def test_existing_dataroot_is_reused_or_refused(
     (foreign / "notes.txt").write_text("mine")
     with pytest.raises(DatasetError, match="not an empty folder"):
         generate(foreign, TINY, progress=False)
+
+
+def test_every_file_of_a_generated_dataroot_is_one_its_layout_names(tmp_path: Path) -> None:
+    """What lets a stale default dataroot be replaced: nothing generate writes counts as a
+    user's file, and a user's file does."""
+    from benchmark.replacing import foreign_files
+
+    config = TINY.with_options(scenes=1)
+    out = generate(tmp_path / "root", config, progress=False)
+    written = generate_module.written_files(out, config.version)
+    assert foreign_files(out, written) == []
+    assert len(written) == sum(1 for p in out.rglob("*") if p.is_file())
+    (out / "samples" / "notes.txt").write_text("mine")
+    assert foreign_files(out, written) == ["samples/notes.txt"]
