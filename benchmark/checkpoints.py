@@ -22,7 +22,10 @@ training never costs the checkpoint that was there:
 One process at a time loads, trains or replaces a checkpoint: ``.<predictor>.lock`` beside
 the folder (:mod:`benchmark.locking`) is held throughout, so a second ``pedbench run`` of the
 same setting says which process is training it, waits, and then loads its checkpoint; a
-training folder found without a holder is an interrupted training and resumes. The swap is
+training folder found without a holder is an interrupted training and resumes. Where the
+lock cannot be made (a read-only cache, or one this user may not write), a complete
+checkpoint is loaded without it, reading only; anything that would need writing is one
+sentence saying what to do. The swap is
 recoverable after a kill and refused while the checkpoint folder holds files other than the
 saved ones ``pedbench-checkpoint.json`` lists (:mod:`benchmark.replacing`).
 
@@ -33,6 +36,8 @@ created, removed or renamed (:func:`benchmark.paths.inside`).
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import hashlib
 import inspect
 import json
@@ -53,6 +58,8 @@ from benchmark.registry import PluginInfo, predictor_config
 
 TRAINING_KEY = "pedbench-training.json"
 COMPLETE = "pedbench-checkpoint.json"
+#: Why a lock file cannot be made: a read-only file system or a folder that may not be written.
+_NOT_WRITABLE = (errno.EROFS, errno.EACCES, errno.EPERM)
 #: Training seeds: every value numpy's and torch's generators accept.
 MAX_SEED = 2**32 - 1
 
@@ -188,11 +195,34 @@ def ensure_trained(
         log(f"pedbench: process {holder} is training {plugin.name} on {dataset.name} into "
             f"{directory}; waiting for it to finish")
 
-    with locking.hold(lock_path(directory), busy=busy):
+    with contextlib.ExitStack() as stack:
+        try:
+            stack.enter_context(locking.hold(lock_path(directory), busy=busy))
+        except OSError as exc:
+            if exc.errno not in _NOT_WRITABLE:
+                raise
+            return _load_read_only(predictor, key, plugin, directory, retrain, exc, log)
         replacing.recover(directory)
         return _load_or_train(dataset, plugin, predictor, key, directory, staging, seed=seed,
                               progress=progress, retrain=retrain, log=log, required=required,
                               accepted=accepted)
+
+
+def _load_read_only(predictor: Any, key: dict, plugin: PluginInfo, directory: Path,
+                    retrain: bool, exc: OSError, log) -> CheckpointState:
+    """The complete checkpoint ``directory`` of ``key``, loaded without its lock, which could
+    not be made (``exc``); else one sentence saying why it cannot be trained there and what
+    to do."""
+    interrupted = replacing.journal_path(directory).exists() or replacing.old_copies(directory)
+    if not retrain and not interrupted and _is_complete(directory, key, plugin, log):
+        return _load(predictor, directory)
+    why = ("retraining was asked" if retrain else
+           "a replacement of it was interrupted" if interrupted else
+           "it holds no complete checkpoint of this dataset and config")
+    raise PedbenchError(f"checkpoint folder {directory} cannot be written ({exc.strerror}) "
+                        f"and {why}, so {plugin.name} cannot be trained there; make "
+                        f"{paths.checkpoints_dir()} writable, or set PEDBENCH_HOME to a "
+                        "folder you may write")
 
 
 def _load_or_train(dataset: Dataset, plugin: PluginInfo, predictor: Any, key: dict,

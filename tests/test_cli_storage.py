@@ -122,3 +122,24 @@ def test_a_link_loop_as_the_figure_to_write_is_one_sentence(capsys, dataset, tmp
                    "link loop or a missing target); remove or fix the link, or name another "
                    "file\n")
     assert loop.is_symlink()
+
+
+def test_a_complete_checkpoint_in_a_read_only_cache_is_used(dataset, tmp_path):
+    home = tmp_path / "home"
+    args = ["run", "--predictor", "dipa", "--epochs", "1", "--dataset", str(dataset)]
+    trained = _pedbench([*args, "--results", str(tmp_path / "first")],
+                        {"PEDBENCH_HOME": str(home)})
+    assert trained.returncode == 0, trained.stderr
+    prefix = _read_only(home)
+    if prefix is None:
+        pytest.skip("no way here to mount a folder read-only")
+    before = _tree(home)
+    code = "import sys\nfrom benchmark.cli import main\nsys.exit(main(sys.argv[1:]))"
+    done = subprocess.run(
+        [*prefix, sys.executable, "-c", code, "--no-progress", *args,
+         "--results", str(tmp_path / "again")],
+        env={**os.environ, "PYTHONPATH": os.getcwd(), "PEDBENCH_HOME": str(home)},
+        capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "again" / dataset.name / "dipa.json").is_file()
+    assert _tree(home) == before

@@ -270,3 +270,38 @@ def test_an_old_copy_left_by_a_kill_after_the_swap_is_removed(dataset, trained):
     assert not _train(dataset, Fake(offset=0.5)).trained_now
     assert sorted(p.name for p in directory.parent.iterdir()) == ["fake"]
     assert _snapshot(directory) == before
+
+
+@pytest.fixture()
+def read_only_cache(monkeypatch):
+    """The checkpoints' lock files cannot be made, as on a read-only cache."""
+    import errno
+
+    def hold(path, **kwargs):
+        raise OSError(errno.EROFS, "Read-only file system", str(path))
+
+    monkeypatch.setattr(checkpoints.locking, "hold", hold)
+
+
+def test_a_complete_checkpoint_loads_from_a_read_only_cache(dataset, trained, read_only_cache):
+    directory, before = trained
+    predictor = Fake(offset=0.5)
+    state = _train(dataset, predictor)
+    assert not state.trained_now and state.directory == directory and predictor.fits == []
+    assert _snapshot(directory) == before
+
+
+@pytest.mark.parametrize("offset, retrain, why", [
+    (0.25, False, "it holds no complete checkpoint of this dataset and config"),
+    (0.5, True, "retraining was asked"),
+])
+def test_training_on_a_read_only_cache_is_one_sentence(dataset, trained, read_only_cache,
+                                                       offset, retrain, why):
+    directory, before = trained
+    predictor = Fake(offset=offset)
+    with pytest.raises(PedbenchError, match=(
+            rf"^checkpoint folder {directory} cannot be written \(Read-only file system\) and "
+            rf"{why}, so fake cannot be trained there; make .*checkpoints writable, or set "
+            r"PEDBENCH_HOME to a folder you may write$")):
+        _train(dataset, predictor, retrain=retrain)
+    assert predictor.fits == [] and _snapshot(directory) == before
