@@ -2,12 +2,13 @@
 and never deleting files pedbench did not write there.
 
 A replacement (:func:`replace_folder`) writes a journal, ``.<name>.replacing.json``, naming
-the successor and the old copy, then renames the folder to its old copy
-(``.<name>.old-<uuid>``), the successor to the folder, removes the journal and last the old
-copy. A process killed on the way leaves the journal or an old copy behind;
-:func:`recover`, called before a folder is read or replaced, finishes such a replacement
-(the successor named by a journal was complete, so it is put in place), or rolls it back to
-the old copy when the successor is gone, and removes old copies once the folder is in place.
+the successor, the old copy and the leftovers (siblings its writer made for it, such as a
+build's work folder), then renames the folder to its old copy (``.<name>.old-<uuid>``), the
+successor to the folder, removes the leftovers, the journal and last the old copy. A process
+killed on the way leaves the journal or an old copy behind; :func:`recover`, called before a
+folder is read or replaced, finishes such a replacement (the successor named by a journal
+was complete, so it is put in place, and the leftovers are removed), or rolls it back to the
+old copy when the successor is gone, and removes old copies once the folder is in place.
 Replacements and recoveries of one folder hold its lock, ``.<name>.replacing.lock``
 (:mod:`benchmark.locking`), so none sees another half done.
 
@@ -24,7 +25,7 @@ import json
 import os
 import shutil
 import uuid
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Iterable
 from pathlib import Path
 
 from benchmark import locking
@@ -75,19 +76,30 @@ def check_foreign(folder: Path, written: Collection[str] | None, what: str,
 
 def replace_folder(target: Path, successor: Path, *,
                    written: Callable[[Path], Collection[str] | None], what: str,
-                   error: type[PedbenchError] = PedbenchError) -> None:
+                   error: type[PedbenchError] = PedbenchError,
+                   leftovers: Collection[Path] = ()) -> None:
     """Put the complete folder ``successor`` (a sibling) in place of ``target`` (see the
-    module); ``written(target)`` gives the files pedbench wrote in the folder now there."""
+    module); ``written(target)`` gives the files pedbench wrote in the folder now there.
+    ``leftovers`` are siblings named ``.<name>.*`` that the writer of ``successor`` made
+    (e.g. a build's work folder) and that are removed once it is in place, by this call
+    or by the recovery that finishes it after a kill."""
     with locking.hold(lock_path(target)):
         _recover(target)
         if target.exists():
             check_foreign(target, written(target), what, error)
         old = target.with_name(f".{target.name}.old-{uuid.uuid4().hex}")
         journal = journal_path(target)
-        write_json_atomic(journal, {"successor": successor.name, "old": old.name})
+        left = [Path(p).name for p in leftovers]
+        if not all(_sibling_name(n, target) and Path(p).parent == target.parent
+                   for n, p in zip(left, leftovers, strict=True)):
+            raise ValueError(f"leftovers of {target} must be its siblings named "
+                             f".{target.name}.*, got {list(leftovers)}")
+        write_json_atomic(journal, {"successor": successor.name, "old": old.name,
+                                    "leftovers": left})
         if target.exists():
             os.replace(target, old)
         os.replace(successor, target)
+        _remove(target.with_name(n) for n in left)
         journal.unlink()
         shutil.rmtree(old, ignore_errors=True)
 
@@ -107,7 +119,7 @@ def _recover(target: Path) -> None:
     journal = journal_path(target)
     entry = _read_journal(journal, target)
     if entry is not None:
-        successor, old = entry
+        successor, old, leftovers = entry
         if successor.is_dir() and not old.exists():  # killed before the first rename
             if target.exists():
                 os.replace(target, old)
@@ -116,6 +128,8 @@ def _recover(target: Path) -> None:
             os.replace(successor, target)
         elif not target.exists() and old.is_dir():  # the successor is gone: roll back
             os.replace(old, target)
+            leftovers = []  # the writer's work may resume from them
+        _remove(leftovers)
     journal.unlink(missing_ok=True)
     olds = old_copies(target)
     if not target.exists() and olds:  # an old copy without a journal: roll back to the newest
@@ -124,18 +138,35 @@ def _recover(target: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
-def _read_journal(journal: Path, target: Path) -> tuple[Path, Path] | None:
-    """(successor, old copy) a journal names, both siblings of ``target``; None when there is
-    no journal or it is unreadable (it was being written: nothing was renamed yet)."""
+def _read_journal(journal: Path, target: Path) -> tuple[Path, Path, list[Path]] | None:
+    """(successor, old copy, leftovers) a journal names, all siblings of ``target``; None
+    when there is no journal or it is unreadable (it was being written: nothing was renamed
+    yet). Leftovers that are not siblings named ``.<name>.*`` are left out."""
     try:
         entry = json.loads(journal.read_text("utf-8"))
         names = entry["successor"], entry["old"]
-    except (OSError, ValueError, TypeError, KeyError):
+        left = entry.get("leftovers", [])
+    except (OSError, ValueError, TypeError, KeyError, AttributeError):
         return None
-    if not all(isinstance(n, str) and n.startswith(f".{target.name}.") and "/" not in n
-               and n not in (".", "..") for n in names):
+    if not all(_sibling_name(n, target) for n in names):
         return None
-    return target.with_name(names[0]), target.with_name(names[1])
+    leftovers = [target.with_name(n) for n in left if _sibling_name(n, target)] \
+        if isinstance(left, list) else []
+    return target.with_name(names[0]), target.with_name(names[1]), leftovers
+
+
+def _sibling_name(name: object, target: Path) -> bool:
+    """Whether ``name`` names a sibling of ``target`` of pedbench's: ``.<name>.<more>``."""
+    return (isinstance(name, str) and name.startswith(f".{target.name}.")
+            and len(name) > len(target.name) + 2 and "/" not in name and "\0" not in name)
+
+
+def _remove(folders: Iterable[Path]) -> None:
+    for folder in folders:
+        if folder.is_symlink() or folder.is_file():
+            folder.unlink(missing_ok=True)
+        else:
+            shutil.rmtree(folder, ignore_errors=True)
 
 
 def _mtime(path: Path) -> float:

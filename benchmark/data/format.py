@@ -241,7 +241,9 @@ class DatasetWriter:
     Leaving the block with an exception removes the partial folder and keeps any existing
     dataset at ``out`` untouched. A builder may call :meth:`seal_crops` once the last crop
     is appended: the (large) crops file is then hashed in the background while it writes the
-    tables and splits.
+    tables and splits. ``leftovers``, siblings of ``out`` the builder made (its work folder),
+    are removed once the dataset is in place, also when a kill between the renames is
+    recovered (:func:`benchmark.replacing.replace_folder`).
     """
 
     def __init__(
@@ -251,8 +253,10 @@ class DatasetWriter:
         name: str,
         crop_size: int | None = None,
         with_keypoints: bool = False,
+        leftovers: Sequence[Path] = (),
     ) -> None:
         self.out_dir = Path(out_dir)
+        self.leftovers = tuple(leftovers)
         self.name = paths.check_name(name, f"dataset name {name!r}", error=DatasetError)
         self.crop_size = crop_size
         self.with_keypoints = with_keypoints
@@ -511,7 +515,8 @@ class DatasetWriter:
     def _move_into_place(self) -> None:
         self._check_replaceable()
         replacing.replace_folder(self.out_dir, self.tmp_dir, written=_written,
-                                 what="dataset folder", error=DatasetError)
+                                 what="dataset folder", error=DatasetError,
+                                 leftovers=self.leftovers)
 
 
 def claim_work_folder(work: Path, key: Mapping[str, Any], key_file: str = "key.json") -> Path:
@@ -533,7 +538,7 @@ def claim_work_folder(work: Path, key: Mapping[str, Any], key_file: str = "key.j
 
 
 def amend_dataset(dataset: Dataset, arrays: Mapping[str, np.ndarray],
-                  changes: Mapping[str, Any]) -> Dataset:
+                  changes: Mapping[str, Any], *, leftovers: Sequence[Path] = ()) -> Dataset:
     """A copy of ``dataset`` with some arrays added or replaced and manifest fields changed,
     put in place of the original atomically (a new fingerprint; nothing is half-written).
 
@@ -546,15 +551,18 @@ def amend_dataset(dataset: Dataset, arrays: Mapping[str, np.ndarray],
         dataset: the dataset to amend.
         arrays: file name relative to the dataset (e.g. ``keypoints.npy``) -> array to store.
         changes: top-level manifest fields to set.
+        leftovers: siblings of the dataset folder the caller made for the copy (its work
+            folder), removed once the copy is in place (:func:`benchmark.replacing
+            .replace_folder`).
     """
     source = dataset.path
     check_replaceable(source)
     with build_lock(source, "pedbench process writing"):
-        return _amend(source, arrays, changes)
+        return _amend(source, arrays, changes, leftovers)
 
 
-def _amend(source: Path, arrays: Mapping[str, np.ndarray],
-           changes: Mapping[str, Any]) -> Dataset:
+def _amend(source: Path, arrays: Mapping[str, np.ndarray], changes: Mapping[str, Any],
+           leftovers: Sequence[Path]) -> Dataset:
     tmp = source.with_name(f".{source.name}.partial-{uuid.uuid4().hex}")
     tmp.mkdir()
     checks = {}
@@ -573,7 +581,7 @@ def _amend(source: Path, arrays: Mapping[str, np.ndarray],
         manifest.update(changes)
         write_json_atomic(tmp / MANIFEST, manifest)
         replacing.replace_folder(source, tmp, written=_written, what="dataset folder",
-                                 error=DatasetError)
+                                 error=DatasetError, leftovers=leftovers)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     verified.remember(source, checks)

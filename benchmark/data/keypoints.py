@@ -15,7 +15,6 @@ not write is refused before any work, since the replacement would delete them.
 
 from __future__ import annotations
 
-import shutil
 from concurrent.futures import FIRST_COMPLETED, Future, wait
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -75,10 +74,9 @@ def add_keypoints(dataset: Dataset, backend: str, *, dataroot: Path | None = Non
     builder = dict(dataset.manifest.get("builder") or {})
     if "pose_backend" in builder:
         builder["pose_backend"] = backend
-    amended = amend_dataset(dataset, {KEYPOINTS: keypoints},
-                            {"keypoints": entry, "builder": builder})
-    shutil.rmtree(_work_folder(dataset), ignore_errors=True)
-    return amended
+    return amend_dataset(dataset, {KEYPOINTS: keypoints},
+                         {"keypoints": entry, "builder": builder},
+                         leftovers=[_work_folder(dataset)])
 
 
 def _oracle(dataset: Dataset, dataroot: Path | None) -> tuple[NDArray[np.float32], str]:

@@ -44,7 +44,8 @@ _KILLED_AMEND = textwrap.dedent("""
         if ".old-" in str(dst):
             os.kill(os.getpid(), signal.SIGKILL)
     replacing.os.replace = rename_then_die
-    amend_dataset(dataset, {KEYPOINTS: np.ones_like(dataset.keypoints)}, {})
+    amend_dataset(dataset, {KEYPOINTS: np.ones_like(dataset.keypoints)}, {},
+                  leftovers=sys.argv[2:])
 """)
 
 
@@ -120,3 +121,41 @@ def test_a_staging_folder_left_by_a_killed_writer_is_removed_by_the_next(ds):
     amended = amend_dataset(dataset, {KEYPOINTS: np.ones_like(dataset.keypoints)}, {})
     assert not stale.exists() and amended.fingerprint != dataset.fingerprint
     assert _siblings(ds) == ["tiny"]
+
+
+def test_the_writers_work_folder_is_removed_when_a_kill_is_recovered(ds):
+    """A writer's work folder (``.tiny.work``) named as a leftover of the replacement goes
+    with the journal once the successor is in place, even when the writer was killed."""
+    work = ds.with_name(".tiny.work")
+    (work / "scenes").mkdir(parents=True)
+    (work / "crops.npy").write_bytes(b"\0" * 1000)
+    done = subprocess.run([sys.executable, "-c", _KILLED_AMEND, str(ds), str(work)],
+                          timeout=60, env={**os.environ, "PYTHONPATH": os.getcwd()},
+                          capture_output=True)
+    assert done.returncode == -9, done.stderr
+    assert work.is_dir()
+    assert (open_dataset(ds).keypoints == 1).all()
+    assert [n for n in _siblings(ds) if n != ".tiny.lock"] == ["tiny"]
+
+
+def test_a_rolled_back_swap_keeps_the_writers_work_folder(ds):
+    """The successor is gone, so the writer resumes from its work folder: it is kept."""
+    before = open_dataset(ds).fingerprint
+    work = ds.with_name(".tiny.work")
+    work.mkdir()
+    ds.rename(ds.with_name(".tiny.old-1"))
+    replacing.journal_path(ds).write_text('{"successor": ".tiny.partial-2", "old": '
+                                          '".tiny.old-1", "leftovers": [".tiny.work"]}')
+    assert open_dataset(ds).fingerprint == before
+    assert _siblings(ds) == [".tiny.work", "tiny"]
+
+
+@pytest.mark.parametrize("name", ["elsewhere", ".other.work", ".tiny.", "../.tiny.work"])
+def test_a_journal_never_removes_what_is_not_the_folders_sibling(ds, name):
+    (ds.parent / "elsewhere").mkdir()
+    (ds.parent / ".other.work").mkdir()
+    (ds.parent / ".tiny.").mkdir()
+    replacing.journal_path(ds).write_text('{"successor": ".tiny.partial-2", "old": '
+                                          f'".tiny.old-1", "leftovers": ["{name}"]}}')
+    open_dataset(ds)
+    assert _siblings(ds) == [".other.work", ".tiny.", "elsewhere", "tiny"]

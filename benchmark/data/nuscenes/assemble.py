@@ -110,7 +110,8 @@ def assemble(scenes: Sequence[FinishedScene], crops: CropFile, out: Path, *, nam
     ``skipped_images.csv``, in scene order."""
     scenes = sorted(scenes, key=lambda s: (s.name, s.folder.name))
     first_rows = _first_crop_rows(scenes)
-    with DatasetWriter(out, name=name, crop_size=crops.crop_size) as writer:
+    with DatasetWriter(out, name=name, crop_size=crops.crop_size,
+                       leftovers=(crops.path.parent,)) as writer:
         # Hashed in the background while the tables and splits are written.
         writer.adopt_crops(crops.path, int(first_rows[-1]))
         try:
