@@ -5,8 +5,10 @@ Every predictor, built-in or third-party, is an entry point in the group
 points at a factory (usually a class) that the harness calls as ``factory(**config)``.
 
 Discovery reads only package metadata: no plugin module is imported until that predictor is
-requested (:func:`create`) or listed (:func:`listing`). A plugin that fails to import or to
-construct is reported with its distribution and its error, and never hides the others. A
+requested (:func:`create`) or listed (:func:`listing`, which imports and creates them in a
+child process: :mod:`benchmark.plugin_probe`). A plugin that fails to import or to construct,
+SystemExit included, is reported with its distribution and its error, and never hides the
+others. A
 name declared by two distributions is an error naming both; nothing is silently
 overwritten. A predictor name becomes part of checkpoint and record paths, so a plugin whose
 name cannot be a file name (:func:`benchmark.paths.check_name`: ``../x``, ``my model``) is
@@ -30,7 +32,7 @@ from typing import Any
 
 from benchmark import paths
 from benchmark.errors import RegistryError
-from benchmark.protocol import INPUT_NAMES, Predictor, PredictorError, is_trainable, requirements
+from benchmark.protocol import INPUT_NAMES, Predictor
 
 ENTRY_POINT_GROUP = "pedbench.predictors"
 DISABLE_ENV = "PEDBENCH_DISABLE_PLUGIN_AUTOLOAD"
@@ -72,7 +74,8 @@ class PredictorListing:
 
     ``inputs``, ``trains`` and ``requires`` (the names of the predictors it builds on) are
     None exactly when ``error`` is set; ``error`` is one line (exception type and message,
-    or why the name is ambiguous).
+    or why the name is ambiguous) and ``detail`` the same as one sentence that names the
+    plugin and its distribution.
     """
 
     plugin: PluginInfo
@@ -80,6 +83,7 @@ class PredictorListing:
     trains: bool | None
     error: str | None
     requires: tuple[str, ...] | None = None
+    detail: str | None = None
 
 
 def _entry_points() -> Sequence[metadata.EntryPoint]:
@@ -183,22 +187,22 @@ def _duplicate_message(name: str, providers: Sequence[PluginInfo]) -> str:
     return f"predictor name {name!r} is declared by {len(providers)} distributions: {who}; {fix}"
 
 
-def _one_line(exc: BaseException) -> str:
+def one_line(exc: BaseException) -> str:
+    """``RuntimeError: no GPU found``: an exception's type and message on one line."""
     text = " ".join(str(exc).split())
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
 def _load_factory(info: PluginInfo) -> Any:
-    for ep in _entry_points():
-        if _info(ep) == info:
-            try:
-                return ep.load()
-            except Exception as exc:  # any import-time failure belongs to the plugin
-                raise RegistryError(
-                    f"predictor {info.describe()} failed to import {info.value}: "
-                    f"{_one_line(exc)}"
-                ) from exc
-    raise RegistryError(f"predictor {info.describe()} is no longer installed; reinstall it")
+    """The entry point's target, imported from ``info`` alone (so a child process that
+    did not discover the plugin itself imports the same one)."""
+    ep = metadata.EntryPoint(name=info.name, value=info.value, group=ENTRY_POINT_GROUP)
+    try:
+        return ep.load()
+    except (Exception, SystemExit) as exc:  # any import-time failure belongs to the plugin
+        raise RegistryError(
+            f"predictor {info.describe()} failed to import {info.value}: {one_line(exc)}"
+        ) from exc
 
 
 def _check_predictor(obj: object, info: PluginInfo) -> None:
@@ -224,14 +228,17 @@ def _check_predictor(obj: object, info: PluginInfo) -> None:
         )
 
 
-def _instantiate(info: PluginInfo, config: Mapping[str, Any]) -> Predictor:
+def instantiate(info: PluginInfo, config: Mapping[str, Any]) -> Predictor:
+    """Import ``info``'s plugin and create it as ``factory(**config)``, in this process;
+    RegistryError when that fails (SystemExit included) or makes no Predictor. A
+    KeyboardInterrupt is left to the caller, which alone can tell it from Ctrl-C."""
     factory = _load_factory(info)
     try:
         predictor = factory(**config)
-    except Exception as exc:  # a plugin's constructor may raise anything
+    except (Exception, SystemExit) as exc:  # a plugin's constructor may raise anything
         raise RegistryError(
             f"predictor {info.describe()} could not be created with config "
-            f"{dict(config)!r}: {_one_line(exc)}"
+            f"{dict(config)!r}: {one_line(exc)}"
         ) from exc
     _check_predictor(predictor, info)
     return predictor
@@ -250,29 +257,13 @@ def create(
     fails to import or to construct, or when the object is not a Predictor.
     """
     info = resolve(name, builtin_only=builtin_only)
-    return info, _instantiate(info, config or {})
+    return info, instantiate(info, config or {})
 
 
 def default_config(info: PluginInfo) -> dict[str, Any]:
     """The config of ``info``'s predictor created without options (what its checkpoints
     of the default setting were trained with)."""
-    return predictor_config(_instantiate(info, {}))
-
-
-def _listing_of(info: PluginInfo) -> PredictorListing:
-    problem = paths.name_problem(info.name)
-    if problem is not None:  # never imported: it could not be trained or recorded
-        return PredictorListing(info, None, None, f"the name cannot be used as a file name: "
-                                                  f"it {problem}")
-    try:
-        predictor = _instantiate(info, {})
-        requires = tuple(sorted(requirements(predictor)))
-    except (RegistryError, PredictorError) as exc:
-        cause = exc.__cause__
-        error = _one_line(cause) if cause is not None else str(exc)
-        return PredictorListing(info, None, None, error)
-    return PredictorListing(info, frozenset(predictor.inputs), is_trainable(predictor), None,
-                            requires)
+    return predictor_config(instantiate(info, {}))
 
 
 def run_order(listings: Sequence[PredictorListing]) -> list[str]:
@@ -293,18 +284,27 @@ def run_order(listings: Sequence[PredictorListing]) -> list[str]:
 
 
 def listing(*, builtin_only: bool | None = None) -> list[PredictorListing]:
-    """Every registered predictor, imported and created with its defaults, sorted by name.
+    """Every registered predictor, imported and created with its defaults in a child
+    process (:func:`benchmark.plugin_probe.declare`), sorted by name.
 
-    A plugin that fails is listed with its error; a duplicated name is listed once per
-    distribution, each with an error naming the others.
+    A plugin that fails is listed with its error, also one that exits or ends the child; a
+    duplicated name is listed once per distribution, each with an error naming the others;
+    a name that cannot be a file name is listed as broken without being imported.
     """
-    rows = []
+    from benchmark import plugin_probe
+
+    rows: list[PredictorListing | PluginInfo] = []  # a PluginInfo: to be created
     for name, providers in plugins(builtin_only=builtin_only).items():
         if len(providers) > 1:
             rows.extend(_duplicate_listing(name, providers))
+        elif (problem := paths.name_problem(name)) is not None:  # never imported
+            rows.append(PredictorListing(providers[0], None, None, "the name cannot be used "
+                                         f"as a file name: it {problem}"))
         else:
-            rows.append(_listing_of(providers[0]))
-    return rows
+            rows.append(providers[0])
+    todo = [(row, {}) for row in rows if isinstance(row, PluginInfo)]
+    created = iter(plugin_probe.declare(todo) if todo else ())
+    return [next(created) if isinstance(row, PluginInfo) else row for row in rows]
 
 
 def _duplicate_listing(name: str, providers: Sequence[PluginInfo]) -> list[PredictorListing]:
