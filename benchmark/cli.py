@@ -91,7 +91,7 @@ def _seeds(args: argparse.Namespace) -> list[int]:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from benchmark import runner
-    from benchmark.data.catalog import resolve_dataset
+    from benchmark.scaleout import open_executor
 
     names = _run_names(args)
     config = _predictor_config(args)
@@ -103,6 +103,22 @@ def cmd_run(args: argparse.Namespace) -> int:
         config=config, seed=_seeds(args)[0], retrain=args.retrain,
         progress=not args.no_progress, builtin_only=args.builtin_only,
     )
+    # A --scheduler is reached (or refused in one sentence) before any work, and then runs
+    # every job, also a lone one.
+    with open_executor(args.scheduler, args.workers) if args.scheduler else \
+            contextlib.nullcontext() as cluster:
+        return _run_planned(names, config, base, args, cluster)
+
+
+def _run_planned(names: list[str], config: dict[str, Any], base: Any,
+                 args: argparse.Namespace, cluster: Any) -> int:
+    """Open (and verify) the dataset, plan the jobs and run them: a lone job without a
+    cluster in this process, so that --debug tracebacks and a debugger reach the plugin's
+    code (a plugin calling ``os._exit`` there ends pedbench with the status it gives);
+    every other plan through :func:`_run_jobs`, where no plugin can end pedbench."""
+    from benchmark import runner
+    from benchmark.data.catalog import resolve_dataset
+
     dataset = resolve_dataset(args.dataset, progress=base.progress)
     if args.verify:
         problems = dataset.verify(progress=base.progress)
@@ -111,8 +127,10 @@ def cmd_run(args: argparse.Namespace) -> int:
                                 f"manifest ({problems[0]}); rebuild the dataset")
     jobs = runner.plan_jobs(names, _seeds(args), config=config,
                             builtin_only=args.builtin_only)
-    if len(jobs) == 1:
+    if len(jobs) == 1 and cluster is None:
         job = jobs[0]
+        if job.broken:
+            raise PedbenchError(job.broken)
         try:
             with runner.plugin_output_to_stderr():
                 outcome = runner.run(replace(base, predictor=job.predictor, seed=job.seed),
@@ -128,22 +146,22 @@ def cmd_run(args: argparse.Namespace) -> int:
             raise PedbenchError(runner.failure_sentence(job, exc)) from None
         _print_run(outcome.record, outcome.path, args)
         return 0
-    return _run_jobs(jobs, replace(base, dataset=dataset.path), args)
+    return _run_jobs(jobs, replace(base, dataset=dataset.path), args, cluster)
 
 
-def _run_jobs(jobs: list[Any], base: Any, args: argparse.Namespace) -> int:
-    """Several predictors or seeds. Without ``--scheduler`` each job runs in a fresh process,
-    one after the other, so that none runs in the memory and library state an earlier one
-    left; with it, jobs run on the Dask cluster as soon as the jobs they need are done. A
-    plugin that exits, crashes or raises cannot take the others down, and a job whose
-    required job failed is not run."""
+def _run_jobs(jobs: list[Any], base: Any, args: argparse.Namespace, cluster: Any) -> int:
+    """Several predictors or seeds, or any on a cluster. Without one each job runs in a fresh
+    process, one after the other, so that none runs in the memory and library state an
+    earlier one left; on the Dask ``cluster`` jobs run as soon as the jobs they need are
+    done. A plugin that exits, crashes or raises cannot take the others down; a job whose
+    predictor could not be created fails without running, and a job whose required job
+    failed is not run."""
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
     from benchmark import runner
     from benchmark.results import read_record
-    from benchmark.scaleout import open_executor
 
     outcome: dict[Any, str] = {}  # job -> "ok", "skipped", "failed" or "not run"
 
@@ -156,6 +174,9 @@ def _run_jobs(jobs: list[Any], base: Any, args: argparse.Namespace) -> int:
         if status == "skip":
             outcome[job] = "skipped"
             print(f"pedbench: skipping {job.label}: {detail}", file=sys.stderr)
+        elif status == "not run":
+            outcome[job] = "not run"
+            print(f"pedbench: {detail}", file=sys.stderr)
         elif status == "error":
             outcome[job] = "failed"
             print(f"pedbench: error: {detail}", file=sys.stderr)
@@ -169,30 +190,32 @@ def _run_jobs(jobs: list[Any], base: Any, args: argparse.Namespace) -> int:
 
     pending, running = list(jobs), {}
     context = multiprocessing.get_context("spawn")
-    with open_executor(args.scheduler, args.workers) if args.scheduler else \
-            contextlib.nullcontext() as cluster:
-        while pending or running:
-            for job in list(pending):
-                states = [outcome.get(need) for need in job.needs]
-                blocked = next((need for need, state in zip(job.needs, states, strict=True)
-                                if state not in (None, "ok")), None)
-                if blocked is not None:
-                    pending.remove(job)
-                    outcome[job] = "not run"
-                    why = "failed" if outcome[blocked] == "failed" else f"was {outcome[blocked]}"
-                    print(f"pedbench: {job.label} not run: it requires {blocked.label}, which "
-                          f"{why}", file=sys.stderr)
-                elif all(state == "ok" for state in states) and (cluster or not running):
-                    pending.remove(job)
-                    if cluster is not None:
-                        running[submit(cluster, job)] = job
-                        continue
-                    with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
-                        finish(job, submit(pool, job))
-            if running:
-                done, _ = wait(running, return_when=FIRST_COMPLETED)
-                for future in done:
-                    finish(running.pop(future), future)
+    while pending or running:
+        for job in list(pending):
+            states = [outcome.get(need) for need in job.needs]
+            blocked = next((need for need, state in zip(job.needs, states, strict=True)
+                            if state not in (None, "ok")), None)
+            if blocked is not None:
+                pending.remove(job)
+                outcome[job] = "not run"
+                why = "failed" if outcome[blocked] == "failed" else f"was {outcome[blocked]}"
+                print(f"pedbench: {job.label} not run: it requires {blocked.label}, which "
+                      f"{why}", file=sys.stderr)
+            elif job.broken:
+                pending.remove(job)
+                outcome[job] = "failed"
+                print(f"pedbench: error: {job.broken}", file=sys.stderr)
+            elif all(state == "ok" for state in states) and (cluster or not running):
+                pending.remove(job)
+                if cluster is not None:
+                    running[submit(cluster, job)] = job
+                    continue
+                with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
+                    finish(job, submit(pool, job))
+        if running:
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in done:
+                finish(running.pop(future), future)
     print(runner.summary_line({job: outcome[job] for job in jobs}), file=sys.stderr)
     return 1 if any(state in ("failed", "not run") for state in outcome.values()) else 0
 
@@ -626,11 +649,12 @@ def _frame_step(text: str) -> int | None:
     return value
 
 
-def _add_scheduler_flag(p: argparse.ArgumentParser, task: str, shared: str) -> None:
+def _add_scheduler_flag(p: argparse.ArgumentParser, task: str, shared: str,
+                        note: str = "") -> None:
     p.add_argument("--scheduler", metavar="ADDRESS|local",
                    help=f"run one task per {task} on Dask (pedbench[dask]): 'local' starts "
                    f"--workers worker processes here; an address such as tcp://host:8786 uses "
-                   f"that cluster, whose workers must see {shared} at the same paths")
+                   f"that cluster, whose workers must see {shared} at the same paths{note}")
 
 
 def _add_global_flags(p: argparse.ArgumentParser) -> None:
@@ -688,7 +712,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "record each (default 1; --seed S instead runs the one seed S)")
     p.add_argument("--no-intervals", action="store_true", help="print values only")
     _add_scheduler_flag(p, "predictor and seed (a seed waits for the same seed of what it "
-                        "requires)", "the dataset, the cache and --results")
+                        "requires)", "the dataset, the cache and --results",
+                        "; the cluster is reached before any work, or the run is refused, "
+                        "and runs every job, also a lone one")
     p.add_argument("--workers", type=int, default=1,
                    help="worker processes of --scheduler local (default 1)")
     p.add_argument("--verify", action="store_true",

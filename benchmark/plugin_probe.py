@@ -98,4 +98,4 @@ def one(info: registry.PluginInfo, config: Mapping[str, Any], *,
         error = registry.one_line(exc)
         return registry.PredictorListing(
             info, None, None, error,
-            detail=f"predictor {info.describe()} could not be created: {error}")
+            detail=f"predictor {info.describe()} could not be imported or created: {error}")

@@ -26,7 +26,7 @@ from benchmark.checkpoints import CheckpointState, ensure_trained
 from benchmark.data.catalog import resolve_dataset
 from benchmark.data.format import Dataset, Split
 from benchmark.data.sets import FULL
-from benchmark.errors import PedbenchError
+from benchmark.errors import PedbenchError, RegistryError
 from benchmark.protocol import Forecast, is_trainable, requirements, validate_forecast
 from benchmark.results import (
     PLUGIN,
@@ -50,6 +50,11 @@ POSITION_BATCH = 4096
 
 class SkipPredictor(PedbenchError):
     """The predictor cannot run on this dataset (e.g. it needs crops the dataset lacks)."""
+
+
+class RequirementFailed(PedbenchError):
+    """A predictor that this one requires failed to be created or trained, so this one was
+    not run; the message names both and the failure."""
 
 
 @dataclass(frozen=True)
@@ -122,28 +127,56 @@ def checkpoint_for(cfg: RunConfig, dataset: Dataset, plugin, predictor) -> Check
     if not is_trainable(predictor):
         return None
     return _ensure(cfg, dataset, plugin, predictor, chain=(plugin.name,),
-                   default=None if cfg.config else registry.predictor_config(predictor))
+                   default=None if cfg.config else registry.predictor_config(predictor),
+                   root=plugin)
 
 
 def _ensure(cfg: RunConfig, dataset: Dataset, plugin, predictor, *, chain: tuple[str, ...],
-            default: dict | None) -> CheckpointState:
+            default: dict | None, root) -> CheckpointState:
     required: dict[str, CheckpointState] = {}
     for name, options in requirements(predictor).items():
         if name in chain:
             raise PedbenchError(f"predictor {plugin.describe()} requires {name!r}, which "
                                 f"requires it in turn ({' -> '.join((*chain, name))})")
-        needed_plugin, needed = registry.create(name, options, builtin_only=cfg.builtin_only)
-        if not is_trainable(needed):
+        try:
+            needed_plugin, needed = registry.create(name, options, builtin_only=cfg.builtin_only)
+            trainable = is_trainable(needed)
+            if trainable:
+                required[name] = _ensure(cfg, dataset, needed_plugin, needed,
+                                         chain=(*chain, name), root=root,
+                                         default=registry.default_config(needed_plugin))
+        except RequirementFailed:
+            raise
+        except (Exception, SystemExit) as exc:  # KeyboardInterrupt stays an interrupt
+            raise RequirementFailed(_required_failed(root, cfg, chain, name, exc)) from exc
+        if not trainable:
             raise PedbenchError(f"predictor {plugin.describe()} requires {name!r}, which "
                                 "does not train, so there is no checkpoint to hand over")
-        required[name] = _ensure(cfg, dataset, needed_plugin, needed, chain=(*chain, name),
-                                 default=registry.default_config(needed_plugin))
     # Options that change nothing trained (threads, device) keep the default folder.
     if default is None:
         default = registry.default_config(plugin)
     return ensure_trained(dataset, plugin, predictor, seed=cfg.seed, progress=cfg.progress,
                           retrain=cfg.retrain and plugin.name == chain[0], log=_log,
                           default_config=default, required=required)
+
+
+def _required_failed(root, cfg: RunConfig, chain: tuple[str, ...], name: str,
+                     exc: BaseException) -> str:
+    """``predictor 'a' (dist 1.0) at seed 0 not run: the predictor it requires, 'b' (dist
+    1.0), failed: RuntimeError: ...``."""
+    try:
+        who = registry.resolve(name, builtin_only=cfg.builtin_only).describe()
+    except PedbenchError:
+        who = repr(name)
+    via = f" (through {', '.join(map(repr, chain[1:]))})" if len(chain) > 1 else ""
+    cause = exc.__cause__ if isinstance(exc, RegistryError) else None
+    if cause is not None:  # the registry's sentence names the plugin once more
+        what = registry.one_line(cause)
+    else:
+        what = " ".join(str(exc).split()) if isinstance(exc, PedbenchError) else \
+            registry.one_line(exc)
+    return (f"predictor {root.describe()} at seed {cfg.seed} not run: the predictor it "
+            f"requires{via}, {who}, failed: {what}")
 
 
 def forecasts(
@@ -311,6 +344,8 @@ class Job:
     seed: int
     needs: tuple[Job, ...] = ()
     trains: bool = True
+    #: Why the predictor could not be created (one sentence); such a job is never run.
+    broken: str | None = None
 
     @property
     def label(self) -> str:
@@ -321,14 +356,31 @@ def plan_jobs(names: list[str], seeds: list[int], *, config: Mapping[str, Any] |
               builtin_only: bool | None = None) -> list[Job]:
     """The jobs of a run of ``names`` at ``seeds``, every job after those it needs. A
     predictor that does not learn gets one job (its record stands for every seed); one
-    that cannot be created gets one job, which fails with the reason when it runs."""
-    declared: dict[str, tuple[bool, tuple[str, ...]]] = {}
-    for name in names:
+    that cannot be created gets one job that carries the reason (``broken``).
+
+    Each predictor is created once to learn whether it trains and what it requires: in a
+    child process (:func:`benchmark.plugin_probe.declare`) when there are several
+    predictors or seeds, so that no plugin can end this process; in this process for one
+    predictor at one seed, whose one job runs here anyway. What a plugin prints goes to
+    stderr."""
+    from benchmark import plugin_probe
+
+    unique = list(dict.fromkeys(names))
+    declared: dict[str, tuple[bool, tuple[str, ...], str | None]] = {}
+    tasks = []
+    for name in unique:
         try:
-            _, predictor = registry.create(name, config or {}, builtin_only=builtin_only)
-            declared[name] = (is_trainable(predictor), tuple(requirements(predictor)))
-        except PedbenchError:
-            declared[name] = (False, ())
+            tasks.append((registry.resolve(name, builtin_only=builtin_only), config or {}))
+        except PedbenchError as exc:
+            declared[name] = (False, (), str(exc))
+    if len(unique) == 1 and len(seeds) == 1:
+        with plugin_output_to_stderr():
+            rows = [plugin_probe.one(info, options, everything=False)
+                    for info, options in tasks]
+    else:
+        rows = plugin_probe.declare(tasks) if tasks else []
+    for row in rows:
+        declared[row.plugin.name] = (bool(row.trains), tuple(row.requires or ()), row.detail)
     ordered: list[str] = []
     waiting = list(dict.fromkeys(names))
     while waiting:
@@ -338,10 +390,10 @@ def plan_jobs(names: list[str], seeds: list[int], *, config: Mapping[str, Any] |
         waiting.remove(ready)
     jobs: dict[tuple[str, int], Job] = {}
     for name in ordered:
-        trains, requires = declared[name]
+        trains, requires, broken = declared[name]
         for seed in (seeds if trains else [0]):
             needs = tuple(jobs[(r, seed)] for r in requires if (r, seed) in jobs)
-            jobs[(name, seed)] = Job(name, seed, needs, trains)
+            jobs[(name, seed)] = Job(name, seed, needs, trains, broken)
     return list(jobs.values())
 
 
@@ -353,9 +405,11 @@ def plugin_output_to_stderr() -> Iterator[None]:
         yield
 
 
-def failure_sentence(job: Job, exc: BaseException | None, what: str | None = None) -> str:
+def failure_sentence(job: Job, exc: BaseException | None, what: str | None = None, *,
+                     debug: bool = False) -> str:
     """One sentence naming the job, the distribution that provides its predictor and what
-    went wrong."""
+    went wrong (``exc``, or ``what`` where there is no exception); it points to --debug for
+    the traceback of an exception unless ``debug`` already shows it."""
     try:
         who = registry.resolve(job.predictor).describe()
     except PedbenchError:
@@ -364,12 +418,14 @@ def failure_sentence(job: Job, exc: BaseException | None, what: str | None = Non
         text = " ".join(str(exc).split())
         what = f"{type(exc).__name__}: {text}" if text else type(exc).__name__
     seed = f" at seed {job.seed}" if job.trains else ""
-    return f"predictor {who}{seed} failed: {what} (--debug shows the traceback)"
+    hint = " (--debug shows the traceback)" if exc is not None and not debug else ""
+    return f"predictor {who}{seed} failed: {what}{hint}"
 
 
 def run_job(cfg: RunConfig, debug: bool = False) -> tuple[str, str]:
-    """One job in a worker process: ("ok", record path), ("skip", reason) or ("error",
-    one sentence; with ``debug`` the traceback before it). Whatever the predictor raises,
+    """One job in a worker process: ("ok", record path), ("skip", reason), ("not run", one
+    sentence naming the required predictor that failed) or ("error", one sentence); with
+    ``debug`` the traceback comes before the sentence. Whatever the predictor raises,
     exits with or prints, the worker answers and its stdout goes to stderr."""
     import traceback
 
@@ -384,13 +440,13 @@ def run_job(cfg: RunConfig, debug: bool = False) -> tuple[str, str]:
             return "ok", str(run(cfg).path)
     except SkipPredictor as exc:
         return "skip", str(exc)
-    except PedbenchError as exc:
-        detail = f"{job.label}: {exc}"
     except BaseException as exc:  # noqa: B036 - a plugin may raise SystemExit or worse
-        detail = failure_sentence(job, exc)
-    if debug:
-        detail = traceback.format_exc() + detail
-    return "error", detail
+        trace = traceback.format_exc() if debug else ""
+        if isinstance(exc, RequirementFailed):
+            return "not run", trace + str(exc)
+        if isinstance(exc, PedbenchError):
+            return "error", trace + f"{job.label}: {exc}"
+        return "error", trace + failure_sentence(job, exc, debug=debug)
 
 
 def summary_line(outcome: Mapping[Job, str]) -> str:
