@@ -76,13 +76,26 @@ class RunGroup:
 
 
 def group_paths(results_dir: Path, dataset: str, predictor: str) -> list[tuple[int, Path]]:
-    """(seed, path) of every record file of ``predictor``'s run group, by seed."""
+    """(seed, path) of every record file of ``predictor``'s run group, by seed. A file named
+    for a seed in another spelling than :func:`benchmark.results.record_path`'s
+    (``dipa@seed-0.json``, ``dipa@seed-01.json``) is refused, naming the file that seed's
+    record has, so that no two files count as one seed."""
     first = record_path(results_dir, dataset, predictor)
     found = [(0, first)] if first.exists() else []
     for path in sorted(first.parent.glob(f"{predictor}{SEED_SEPARATOR}*.json")):
         named = parse_record_name(path)
         if named is not None and named[0] == predictor:
             found.append((named[1], path))
+            continue
+        digits = path.name.removesuffix(".json").removeprefix(f"{predictor}{SEED_SEPARATOR}")
+        if digits.isascii() and digits.isdigit():
+            seed = int(digits)
+            proper = record_path(results_dir, dataset, predictor, seed)
+            if proper.exists():
+                raise ResultError(f"{path} and {proper} both stand for seed {seed} of "
+                                  f"{predictor!r}; remove {path.name}")
+            raise ResultError(f"{path}: stands for seed {seed} of {predictor!r}, whose "
+                              f"record is named {proper.name}; rename it")
     return sorted(found)
 
 
