@@ -189,6 +189,26 @@ def test_a_corrupt_seed_or_seeds_of_two_settings_are_named(tmp_path):
         compare.load_group(tmp_path, "synthetic", "dipa")
 
 
+def test_two_files_never_count_as_one_seed(tmp_path):
+    """A copy of seed 0's record as dipa@seed-0.json (or of seed 1's as dipa@seed-01.json) is
+    refused naming both files; alone, such a file is refused naming the proper name."""
+    import shutil
+
+    base = np.random.default_rng(5).random(N)
+    first = _store(tmp_path, "dipa", base, unimodal=False)
+    stray = shutil.copy(first, first.with_name("dipa@seed-0.json"))
+    for load in (lambda: compare.load_group(tmp_path, "synthetic", "dipa"),
+                 lambda: compare.load_groups(tmp_path)):
+        with pytest.raises(ResultError) as caught:
+            load()
+        assert str(caught.value) == (f"{stray} and {first} both stand for seed 0 of 'dipa'; "
+                                     "remove dipa@seed-0.json")
+    first.unlink()
+    with pytest.raises(ResultError, match=r"dipa@seed-0.json: stands for seed 0 of 'dipa', "
+                                          r"whose record is named dipa.json; rename it"):
+        compare.load_group(tmp_path, "synthetic", "dipa")
+
+
 def test_a_record_edited_by_hand_is_refused_naming_field_and_values(tmp_path):
     """Every number a reader publishes is recomputed: a summary that is not what the
     per-instance values give is refused, naming the record, the field and both values."""
