@@ -403,3 +403,80 @@ def test_creating_cv_imports_no_other_predictor_module() -> None:
     )
     seen = json.loads(done.stdout.strip().splitlines()[-1])
     assert seen == {"after_names": [], "after_create": ["predictors", "predictors.cv"]}
+
+
+HOSTILE_MODULES = {
+    "fake_hostile": """
+        import os
+
+        class Quits:
+            inputs = frozenset({"positions"})
+            def __init__(self):
+                raise SystemExit(0)
+            def predict(self, history):
+                raise NotImplementedError
+
+        class Interrupts(Quits):
+            def __init__(self):
+                raise KeyboardInterrupt
+
+        class Ends(Quits):
+            def __init__(self):
+                os._exit(0)
+
+        class Chatty(Quits):
+            def __init__(self):
+                print("chatty constructor output")
+    """,
+    "fake_quits_on_import": """
+        raise SystemExit(0)
+    """,
+}
+
+
+@pytest.fixture()
+def hostile(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """'hostile-plugin': constructors that exit, interrupt, end the process or print, and a
+    module that exits when imported; beside them the fake built-in 'alpha'."""
+    entries = {"quits": "fake_hostile:Quits", "interrupts": "fake_hostile:Interrupts",
+               "ends": "fake_hostile:Ends", "chatty": "fake_hostile:Chatty",
+               "quits_on_import": "fake_quits_on_import:Thing"}
+    return install_fake_plugins(
+        tmp_path / "site", monkeypatch,
+        {("pedbench", "0.1.0"): {"alpha": "fake_builtin:Alpha"},
+         ("hostile-plugin", "1.0"): entries},
+        {**HOSTILE_MODULES, "fake_builtin": FAKE_MODULES["fake_builtin"]})
+
+
+def test_listing_survives_plugins_that_exit_interrupt_or_end_the_process(
+    hostile: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """Each plugin is created in a child process: one that raises SystemExit or
+    KeyboardInterrupt, or calls os._exit, while imported or created is listed as broken with
+    one line, the others are listed as usual, and what a constructor prints goes to stderr."""
+    rows = {r.plugin.name: r for r in registry.listing()}
+    assert {name: row.error for name, row in rows.items()} == {
+        "alpha": None, "chatty": None, "quits": "SystemExit: 0",
+        "interrupts": "KeyboardInterrupt",
+        "ends": "ended the process importing and creating it (exit status 0)",
+        "quits_on_import": "SystemExit: 0"}
+    assert rows["ends"].detail == ("predictor 'ends' (hostile-plugin 1.0) ended the process "
+                                   "importing and creating it (exit status 0)")
+    assert rows["quits_on_import"].detail == (
+        "predictor 'quits_on_import' (hostile-plugin 1.0) failed to import "
+        "fake_quits_on_import:Thing: SystemExit: 0")
+    assert rows["alpha"].inputs == frozenset({"positions"}) and rows["alpha"].trains is False
+    captured = capfd.readouterr()
+    assert "chatty constructor output" in captured.err
+    assert "chatty constructor output" not in captured.out
+
+
+def test_a_plugin_raising_system_exit_is_a_registry_error_in_this_process(
+    hostile: Path
+) -> None:
+    with pytest.raises(RegistryError, match=r"'quits' \(hostile-plugin 1.0\) could not be "
+                                            r"created with config \{\}: SystemExit: 0"):
+        registry.create("quits")
+    with pytest.raises(RegistryError, match=r"'quits_on_import' \(hostile-plugin 1.0\) "
+                                            r"failed to import .*: SystemExit: 0"):
+        registry.create("quits_on_import")
