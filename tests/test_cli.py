@@ -342,3 +342,195 @@ def test_the_leaderboard_refuses_a_record_whose_per_instance_file_is_gone(capsys
     code, _, err = _main(capsys, "leaderboard", "--results", str(results), "--out",
                          str(tmp_path / "board"), "--no-figures")
     assert code == 1 and "cv.instances.parquet: per-instance values missing" in err
+
+
+HOSTILE = """
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+from benchmark.protocol import Forecast
+
+
+def _misbehave(how):
+    if how == "exits":
+        raise SystemExit(0)
+    if how == "crashes":
+        os._exit(3)
+    if how == "raises":
+        raise RuntimeError("boom")
+    if how == "interrupts":
+        raise KeyboardInterrupt
+    if how == "prints":
+        print("hostile plugin output")
+
+
+class Hostile:
+    inputs = frozenset({"positions"})
+    where, how = "nowhere", None
+
+    def __init__(self):
+        if self.where == "init":
+            _misbehave(self.how)
+
+    def predict(self, history):
+        last = history.positions[:, -1]
+        steps = len(history.future_timestamps)
+        means = np.repeat(last[:, None, None], steps, axis=2)
+        return Forecast(means, None, np.ones((len(last), 1)))
+
+
+class Learns(Hostile):
+    def fit(self, train, val, *, seed, progress, required=None):
+        if self.where == "fit":
+            _misbehave(self.how)
+
+    def save(self, folder):
+        Path(folder, "weights.json").write_text(json.dumps({}))
+
+    def load(self, folder):
+        if self.where == "load" and os.environ.get("HOSTILE_LOAD") == "1":
+            _misbehave(self.how)
+
+
+def _kind(base, where, how):
+    return type(f"{where}_{how}", (base,), {"where": where, "how": how})
+
+
+for _how in ("exits", "crashes", "raises", "interrupts", "prints"):
+    globals()[f"init_{_how}"] = _kind(Hostile, "init", _how)
+    globals()[f"fit_{_how}"] = _kind(Learns, "fit", _how)
+    globals()[f"load_{_how}"] = _kind(Learns, "load", _how)
+
+
+class needs_fit_raises(Learns):
+    requires = {"fit_raises": {}}
+"""
+HOSTILE_NAMES = [f"{where}_{how}" for where in ("init", "fit", "load")
+                 for how in ("exits", "crashes", "raises", "interrupts", "prints")]
+
+
+@pytest.fixture()
+def hostile(tmp_path, monkeypatch) -> Path:
+    """'hostile-plugins': predictors that exit, end their process, raise, raise
+    KeyboardInterrupt or print in their constructor, fit or load (``<where>_<how>``), one
+    whose module exits on import, and one that requires ``fit_raises``."""
+    site = tmp_path / "site"
+    (site / "hostile_plugins").mkdir(parents=True)
+    (site / "hostile_plugins" / "__init__.py").write_text(HOSTILE)
+    (site / "hostile_on_import.py").write_text("raise SystemExit(0)\n")
+    info = site / "hostile_plugins-1.0.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: hostile-plugins\n"
+                                   "Version: 1.0\n")
+    (info / "entry_points.txt").write_text(
+        "[pedbench.predictors]\n" + "".join(f"{n} = hostile_plugins:{n}\n" for n in
+                                            [*HOSTILE_NAMES, "needs_fit_raises"])
+        + "exits_on_import = hostile_on_import:Thing\n")
+    monkeypatch.syspath_prepend(str(site))
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(site), *sys.path]))
+    monkeypatch.delenv("PEDBENCH_DISABLE_PLUGIN_AUTOLOAD", raising=False)
+    return site
+
+
+def _failure_line(err: str, name: str) -> str:
+    return next(x for x in err.splitlines() if f"'{name}' (hostile-plugins 1.0)" in x)
+
+
+@pytest.mark.parametrize("where", ["init", "fit", "load"])
+def test_a_plugin_failing_in_init_fit_or_load_cannot_sink_a_run_of_several(
+        capsys, dataset, tmp_path, hostile, monkeypatch, where):
+    """Whether a plugin exits, ends its process, raises or raises KeyboardInterrupt while it
+    is created, trained or loaded: each failure is one sentence naming the predictor and its
+    distribution, the others run and print clean tables, and the summary names the
+    failures."""
+    names = [f"{where}_{how}" for how in ("exits", "crashes", "raises", "interrupts",
+                                           "prints")]
+    args = ["run", "--dataset", str(dataset), "--results", str(tmp_path / "results")]
+    for name in (*names, "cv"):
+        args += ["--predictor", name]
+    if where == "load":  # train and save first, so that the run below loads
+        warm = [str(tmp_path / "warm") if a == str(tmp_path / "results") else a for a in args]
+        assert _main(capsys, *warm)[0] == 0
+        monkeypatch.setenv("HOSTILE_LOAD", "1")
+    code, out, err = _main(capsys, *args)
+    assert code == 1
+    assert out.count("Full 1 s") == 2 and "hostile plugin output" not in out  # prints, cv
+    for how, why in (("exits", "SystemExit"), ("raises", "RuntimeError: boom"),
+                     ("interrupts", "KeyboardInterrupt"),
+                     ("crashes", "ended the process" if where == "init"
+                      else "ended without a result")):
+        assert why in _failure_line(err, f"{where}_{how}")
+    seed = "" if where == "init" else " seed 0"
+    assert err.splitlines()[-1] == (
+        f"pedbench: ran 2 of 6; failed: {where}_exits{seed}, {where}_crashes{seed}, "
+        f"{where}_raises{seed}, {where}_interrupts{seed}")
+    assert sorted(p.name for p in (tmp_path / "results" / "tiny").glob("*.json")) == [
+        "cv.json", f"{where}_prints.json"]
+
+
+def test_a_plugin_exiting_on_import_cannot_sink_a_run_or_the_listing(capsys, dataset,
+                                                                      tmp_path, hostile):
+    code, out, err = _main(capsys, "run", "--predictor", "exits_on_import", "--predictor",
+                           "cv", "--dataset", str(dataset), "--results",
+                           str(tmp_path / "results"))
+    assert code == 1 and out.count("Full 1 s") == 1
+    assert _failure_line(err, "exits_on_import").endswith(
+        "failed to import hostile_on_import:Thing: SystemExit: 0")
+    code, out, _ = _main(capsys, "list")
+    assert code == 0
+    rows = {line.split()[0]: line for line in out.splitlines()[2:]}
+    assert rows["exits_on_import"].endswith("error: SystemExit: 0")
+    assert rows["init_crashes"].endswith("error: ended the process importing and creating "
+                                         "it (exit status 3)")
+    assert rows["init_interrupts"].endswith("error: KeyboardInterrupt")
+    assert rows["cv"].endswith("ok") and rows["init_prints"].endswith("ok")
+    assert "hostile plugin output" not in out
+
+
+def test_debug_shows_the_traceback_of_a_plugin_failing_in_a_worker(capsys, dataset,
+                                                                     tmp_path, hostile):
+    code, _, err = main(["--no-progress", "--debug", "run", "--predictor", "fit_raises",
+                         "--predictor", "cv", "--dataset", str(dataset), "--results",
+                         str(tmp_path / "results")]), *capsys.readouterr()
+    assert code == 1
+    assert "Traceback (most recent call last)" in err and "NoneType: None" not in err
+    line = _failure_line(err, "fit_raises")
+    assert line.endswith("failed: RuntimeError: boom") and "--debug" not in line
+
+
+def test_a_failing_required_predictor_is_named_by_its_dependent(capsys, dataset, tmp_path,
+                                                                 hostile):
+    """needs_fit_raises requires fit_raises, which is not requested and fails in fit: the
+    dependent is reported as not run, naming the required predictor and its failure."""
+    code, out, err = _main(capsys, "run", "--predictor", "needs_fit_raises", "--predictor",
+                           "cv", "--dataset", str(dataset), "--results",
+                           str(tmp_path / "results"))
+    assert code == 1 and out.count("Full 1 s") == 1
+    assert ("pedbench: predictor 'needs_fit_raises' (hostile-plugins 1.0) at seed 0 not run: "
+            "the predictor it requires, 'fit_raises' (hostile-plugins 1.0), failed: "
+            "RuntimeError: boom") in err.splitlines()
+    assert err.splitlines()[-1] == "pedbench: ran 1 of 2; not run: needs_fit_raises seed 0"
+
+
+def test_a_lone_run_with_a_plugin_exiting_in_its_constructor_is_one_sentence(
+        capsys, dataset, tmp_path, hostile):
+    code, out, err = _main(capsys, "run", "--predictor", "init_exits", "--dataset",
+                           str(dataset), "--results", str(tmp_path / "results"))
+    assert code == 1 and out == ""
+    assert err.strip() == ("pedbench: error: predictor 'init_exits' (hostile-plugins 1.0) "
+                           "could not be created with config {}: SystemExit: 0")
+
+
+def test_a_lone_run_refuses_a_scheduler_it_cannot_reach_before_any_work(capsys, dataset,
+                                                                         tmp_path,
+                                                                         monkeypatch):
+    pytest.importorskip("distributed")
+    monkeypatch.setenv("PEDBENCH_SCHEDULER_TIMEOUT_S", "2")
+    results = tmp_path / "results"
+    code, out, err = _main(capsys, "run", "--predictor", "cv", "--dataset", str(dataset),
+                           "--results", str(results), "--scheduler", "tcp://127.0.0.1:1")
+    assert code == 1 and out == "" and not results.exists()
+    assert err.startswith("pedbench: error: ") and len(err.strip().splitlines()) == 1
+    assert "Dask scheduler" in err and "--scheduler tcp://127.0.0.1:1" in err
