@@ -188,7 +188,8 @@ def latex(header: list[str], body: list[list[str]]) -> str:
     lines += [" & ".join(_tex(c) for c in cells) + r" \\" for cells in body]
     lines += [r"\bottomrule", r"\end{tabular}",
               r"\caption{Appearance advantage (paired difference against dipa, 95\,\% "
-              r"bootstrap interval) and the annotation leak per variant.}",
+              r"interval of a paired bootstrap over training seeds and pedestrians) and the "
+              r"annotation leak per variant.}",
               r"\label{tab:pedbench-leak}", r"\end{table}"]
     return "\n".join(lines) + "\n"
 
@@ -201,10 +202,14 @@ def write(plan: LeakPlan) -> Path:
     horizons = _horizons(plan)
     table_rows = rows(plan)
     header, body = matrix(table_rows, horizons)
+    seeds = (f"the mean over {plan.seeds} training seeds, its 95 % interval from a two-level "
+             "paired bootstrap (the seeds, then the pedestrians), and the range of the single "
+             "seeds' differences" if plan.seeds > 1 else
+             "95 % intervals from a paired bootstrap over the pedestrians (one training seed)")
     title = (f"# Leak experiment: appearance advantage against {BASELINE}\n\n"
-             "Paired differences (negative: the appearance model is better) with 95 % "
-             "bootstrap intervals; leak = how long before the true onset the trajectory the "
-             "anchor shows a model has moved 0.05 m (seconds).\n\n")
+             f"Paired differences (negative: the appearance model is better): {seeds}; "
+             "leak = how long before the true onset the trajectory the anchor shows a model "
+             "has moved 0.05 m (seconds).\n\n")
     write_text_atomic(plan.out / MARKDOWN, title + markdown(header, body))
     write_text_atomic(plan.out / LATEX, latex(header, body))
     write_json_atomic(plan.out / JSON, [

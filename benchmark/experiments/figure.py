@@ -4,9 +4,9 @@ A grid of panels: one row per horizon; columns ``initiation`` predRMS, ``initiat
 ``motion_changes`` predRMS, ``motion_changes`` NLL (whichever the datasets have), and, in
 the top row, the leak (median, with the 90th percentile dashed). x is the smoothing level
 (one point, "as annotated", for a real dataroot); one colour per anchor; a line per
-appearance predictor (solid, dashed, …); bars are the 95 % bootstrap intervals, and with
-several seeds a thin grey bar beside each point spans the seeds' differences. Drawn on its
-own Agg canvas like :mod:`benchmark.figures`.
+appearance predictor (solid, dashed, …); bars are the 95 % intervals (paired bootstrap over
+seeds and pedestrians), and with several seeds a thin grey bar beside each point spans the
+seeds' differences. Drawn on its own Agg canvas like :mod:`benchmark.figures`.
 """
 
 from __future__ import annotations

@@ -165,7 +165,10 @@ def _render(plan: LeakPlan, workers: int, progress: bool, timings: Timings) -> N
     root = plan.render_root()
     if (root / plan.world.version / CONFIG_FILE).is_file():
         return
-    _log(f"rendering the world ({plan.world.scenes} scenes) into {root}")
+    from benchmark.data.synthetic.names import scene_names
+
+    scenes = len(scene_names(plan.world.scenes, plan.world.seed, plan.world.test_scenes))
+    _log(f"rendering the world ({scenes} scenes) into {root}")
     began = time.perf_counter()
     generate(root, plan.world, workers=workers, progress=progress)
     timings.set("render_s", time.perf_counter() - began)

@@ -30,6 +30,7 @@ Kept view (:class:`ViewThresholds`, defaults chosen for nuScenes' 1600 x 900 cam
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -257,4 +258,16 @@ def crop_views(stream: CameraStream, image: NDArrayI64, windows: NDArrayI64) -> 
     ray = (ego_to_global @ (camera_to_ego @ ray_camera[..., None]))[..., 0]
     position = (ego_to_global @ stream.camera_translation[image][..., None])[..., 0] \
         + stream.ego_translation[image]
-    return np.stack([position[:, 0], position[:, 1], np.arctan2(ray[:, 1], ray[:, 0])], axis=1)
+    return np.stack([position[:, 0], position[:, 1], bearing(ray[:, 1], ray[:, 0])], axis=1)
+
+
+def bearing(y: NDArrayF64, x: NDArrayF64) -> NDArrayF64:
+    """(N,) ``atan2(y, x)`` in radians, the same bits on every CPU.
+
+    numpy's ``arctan2`` dispatches to AVX-512 code where the CPU has it, whose results differ
+    from the C library's in the last bit, so the same dataroot built views that differed by
+    machine kind and with them the dataset's fingerprint. The C library's ``atan2``, which
+    numpy also uses on CPUs without AVX-512, gives one value everywhere; per element it costs
+    about 0.1 µs, a few milliseconds per scene.
+    """
+    return np.fromiter(map(math.atan2, y.tolist(), x.tolist()), dtype=np.float64, count=len(y))

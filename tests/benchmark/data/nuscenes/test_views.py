@@ -3,6 +3,8 @@ kept-view thresholds."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -11,6 +13,7 @@ from benchmark.data.nuscenes.interpolate import Boxes, KeyframeSet
 from benchmark.data.nuscenes.views import (
     CameraStream,
     ViewThresholds,
+    bearing,
     camera_views,
     latest_images,
     nearest_images,
@@ -154,3 +157,16 @@ def test_no_image_within_half_a_period_gives_no_view() -> None:
 def test_unknown_threshold_is_named() -> None:
     with pytest.raises(DatasetError, match="min_height"):
         ViewThresholds.from_options({"min_height": 3})
+
+
+def test_bearings_are_the_c_librarys_atan2_bit_for_bit() -> None:
+    """The crop views' bearing is the same on every CPU: numpy's AVX-512 arctan2 differs in
+    the last bit, the C library's atan2 does not depend on the CPU's vector units."""
+    rng = np.random.default_rng(3)
+    y, x = rng.normal(size=(2, 5000)) * np.array([[1.0], [40.0]])
+    y[:4], x[:4] = [0.0, -0.0, 1.0, -1.0], [-1.0, -1.0, 0.0, 0.0]
+    got = bearing(y, x)
+    assert got.dtype == np.float64 and got.shape == (5000,)
+    assert [v.hex() for v in got.tolist()] == [math.atan2(a, b).hex()
+                                              for a, b in zip(y, x, strict=True)]
+    np.testing.assert_allclose(got, np.arctan2(y, x), rtol=1e-15, atol=0)
