@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from benchmark.cli import main
+from tests.benchmark.test_registry import write_fake_distribution
 from tests.helpers import write_tiny_dataset
 from tests.test_third_party_example import pip_install_target
 
@@ -260,14 +261,9 @@ def test_one_careless_plugin_cannot_sink_a_run_of_several(capsys, dataset, tmp_p
     site = tmp_path / "site"
     (site / "careless_plugins").mkdir(parents=True)
     (site / "careless_plugins" / "__init__.py").write_text(CARELESS)
-    info = site / "careless_plugins-1.0.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: careless-plugins\n"
-                                   "Version: 1.0\n")
-    (info / "entry_points.txt").write_text(
-        "[pedbench.predictors]\n" + "".join(f"{n} = careless_plugins:{n}\n" for n in
-                                            ("exits", "crashes", "raises", "chatty",
-                                             "interrupts")))
+    write_fake_distribution(site, "careless-plugins", "1.0", {
+        n: f"careless_plugins:{n}" for n in ("exits", "crashes", "raises", "chatty",
+                                             "interrupts")})
     monkeypatch.syspath_prepend(str(site))
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(site), *sys.path]))
     args = ["run", "--dataset", str(dataset), "--results", str(tmp_path / "results")]
@@ -420,14 +416,9 @@ def hostile(tmp_path, monkeypatch) -> Path:
     (site / "hostile_plugins").mkdir(parents=True)
     (site / "hostile_plugins" / "__init__.py").write_text(HOSTILE)
     (site / "hostile_on_import.py").write_text("raise SystemExit(0)\n")
-    info = site / "hostile_plugins-1.0.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: hostile-plugins\n"
-                                   "Version: 1.0\n")
-    (info / "entry_points.txt").write_text(
-        "[pedbench.predictors]\n" + "".join(f"{n} = hostile_plugins:{n}\n" for n in
-                                            [*HOSTILE_NAMES, "needs_fit_raises"])
-        + "exits_on_import = hostile_on_import:Thing\n")
+    write_fake_distribution(site, "hostile-plugins", "1.0", {
+        **{n: f"hostile_plugins:{n}" for n in [*HOSTILE_NAMES, "needs_fit_raises"]},
+        "exits_on_import": "hostile_on_import:Thing"})
     monkeypatch.syspath_prepend(str(site))
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(site), *sys.path]))
     monkeypatch.delenv("PEDBENCH_DISABLE_PLUGIN_AUTOLOAD", raising=False)
