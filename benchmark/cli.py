@@ -277,11 +277,14 @@ def cmd_compare(args: argparse.Namespace) -> int:
         return 0
     sets = list(dict.fromkeys(d.subset for d in differences))
     by = "seeds and pedestrians" if args.resample == "pedestrians" else "instances"
-    print(f"{a.name} ({len(a.seeds)} seed{'s' * (len(a.seeds) != 1)}) vs {b.name} "
+    # One predictor against its own baseline run group: the sides are named by folder.
+    label_a, label_b = ((f"{a.name} (results)", f"{b.name} (baseline)")
+                        if a.name == b.name else (a.name, b.name))
+    print(f"{label_a} ({len(a.seeds)} seed{'s' * (len(a.seeds) != 1)}) vs {label_b} "
           f"({len(b.seeds)} seed{'s' * (len(b.seeds) != 1)}) on {name}: paired bootstrap over "
           f"{by}, {bootstrap.RESAMPLES} resamples; verdicts Holm-adjusted over the "
           f"{len(differences)} cells below ({', '.join(sets)})")
-    print(report.compare_table(differences, a.name, b.name,
+    print(report.compare_table(differences, label_a, label_b,
                                (a.record.predictor.modes, b.record.predictor.modes)))
     for note in notes:
         print(f"note: {note}")

@@ -269,6 +269,21 @@ def test_a_new_record_is_compared_with_a_baseline_folder(tmp_path, capsys):
            "the baseline's 'cv' on one with fingerprint 000000000000" in err
 
 
+def test_a_predictor_against_its_own_baseline_names_the_sides_by_folder(tmp_path, capsys):
+    """``--predictor cv --predictor cv --baseline BOARD``: a retraining against the committed
+    group; "cv better" would not say which side, so the sides are named by folder."""
+    from benchmark.cli import main
+
+    mine, board = tmp_path / "mine", tmp_path / "board"
+    _store(mine, "cv", np.full(N, 0.5), unimodal=True)
+    _store(board, "cv", np.ones(N), unimodal=True)
+    assert main(["--no-progress", "compare", "--predictor", "cv", "--predictor", "cv",
+                 "--results", str(mine), "--baseline", str(board), "--subset", "full"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("cv (results) (1 seed) vs cv (baseline) (1 seed)")
+    assert out.count("cv (results) better") == 9 and "cv (baseline) better" not in out
+
+
 def test_predictor_entries_carry_their_requirements():
     entry = PredictorEntry("app_net", "pedbench", "0.1.0", {}, "c" * 64, ("positions",), 5,
                            ("dipa",))
